@@ -1,0 +1,12 @@
+# paper: the dataset size of Kurenkov et al. 2021 (1000 train, 500 test scene graphs).
+name: paper
+description: the paper's dataset size (1000 train / 500 test scene graphs)
+seed: 0
+workers: 0
+objects:
+  source: procedural
+  variants_per_category: 12
+generation:
+  train_graphs: 1000
+  test_graphs: 500
+  graphs_per_shard: 20

@@ -1,0 +1,12 @@
+# quick: the default main job. Minutes on a 2-core laptop.
+name: quick
+description: small dataset for a first end-to-end run (minutes on 2 cores)
+seed: 0
+workers: 0
+objects:
+  source: procedural
+  variants_per_category: 8
+generation:
+  train_graphs: 40
+  test_graphs: 20
+  graphs_per_shard: 5

@@ -1,0 +1,6 @@
+"""Hierarchical Mechanical Search: scene-graph data generation, models, search and logging.
+
+Plain Python with no Dagster imports; the Dagster code location in ``pipeline/`` calls into it.
+"""
+
+__version__ = "0.1.0"

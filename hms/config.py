@@ -1,0 +1,207 @@
+"""Run profiles: one YAML file per profile under ``assets/profiles/``.
+
+A profile fixes everything a run depends on (seed, dataset size, object source, physics
+tolerances), so that the same profile and seed give the same data byte for byte. The schema is
+strict: an unknown key, a wrong type or an impossible value raises :class:`ConfigError` naming the
+file and the key before any work starts.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from pathlib import Path
+from typing import Annotated, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, model_validator
+
+from hms.paths import assets_dir
+
+
+class ConfigError(ValueError):
+    """A profile, prior or catalogue file is invalid. The message names the file and the key."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+
+NonNeg = Annotated[int, Field(ge=0)]
+Pos = Annotated[int, Field(ge=1)]
+Prob = Annotated[float, Field(ge=0.0, le=1.0)]
+PosFloat = Annotated[float, Field(gt=0.0)]
+
+
+def _check_range(lo: float, hi: float, what: str) -> None:
+    if lo > hi:
+        raise ValueError(f"{what}: minimum {lo} is larger than maximum {hi}")
+
+
+class ObjectsConfig(_Strict):
+    """Where object models come from."""
+
+    source: Literal["procedural", "catalogue"] = "procedural"
+    #: procedural source: distinct models generated per category
+    variants_per_category: Pos = 8
+
+
+class GenerationConfig(_Strict):
+    """Storage layout sampling (rooms, containers, shelves, objects per shelf)."""
+
+    train_graphs: NonNeg = 4
+    test_graphs: NonNeg = 2
+    graphs_per_shard: Pos = 2
+    priors_train: str = "priors/train.yaml"
+    priors_test: str = "priors/test.yaml"
+    containers: str = "containers.yaml"
+    #: objects of one category on one half of a shelf
+    objects_per_side: tuple[Pos, Pos] = (3, 6)
+    #: objects of one category spanning a whole shelf
+    objects_per_whole_shelf: tuple[Pos, Pos] = (4, 10)
+    #: bounds on a non-empty shelf's total (the paper: 4-15)
+    objects_per_shelf: tuple[Pos, Pos] = (4, 15)
+    #: yaw jitter around facing the camera, radians (the authors: 0.15 * pi / 2)
+    yaw_jitter: Annotated[float, Field(ge=0.0, le=math.pi)] = 0.15 * math.pi / 2
+    #: per-instance scale jitter on metric models
+    scale_jitter: tuple[PosFloat, PosFloat] = (0.9, 1.1)
+    #: stable poses in which a model stands the way it was made are this much more likely
+    upright_weight: Annotated[float, Field(ge=1.0)] = 6.0
+    #: a category stops getting objects when their footprints would cover more than this share
+    #: of its part of the shelf (room is needed for free placement without stacking)
+    max_fill: Annotated[float, Field(gt=0.0, le=1.0)] = 0.6
+    #: chance that an object is turned a quarter from facing the camera (shoes toe first)
+    quarter_turn_prob: Prob = 0.3
+    #: categories whose flat objects may be piled on each other when the floor is full
+    stackable_categories: tuple[str, ...] = ("board_games", "towels", "plating", "video_games", "computer")
+
+    @model_validator(mode="after")
+    def _ranges(self) -> "GenerationConfig":
+        _check_range(*self.objects_per_side, "objects_per_side")
+        _check_range(*self.objects_per_whole_shelf, "objects_per_whole_shelf")
+        _check_range(*self.objects_per_shelf, "objects_per_shelf")
+        _check_range(*self.scale_jitter, "scale_jitter")
+        return self
+
+
+class PhysicsConfig(_Strict):
+    """Placement and settling tolerances (pybullet, DIRECT)."""
+
+    timestep: PosFloat = 1.0 / 240.0
+    #: settling always runs at least this many steps (a velocity test alone passes at step 1)
+    min_settle_steps: Pos = 24
+    max_settle_steps: Pos = 480
+    rest_linear_velocity: PosFloat = 0.01  # m/s
+    rest_angular_velocity: PosFloat = 0.2  # rad/s
+    max_penetration: PosFloat = 0.001  # m
+    max_drift: PosFloat = 0.01  # m, placed -> settled
+    max_tilt: PosFloat = 0.35  # rad, placed -> settled
+    footprint_gap: Annotated[float, Field(ge=0.0)] = 0.004  # m between footprints
+    rest_clearance: Annotated[float, Field(ge=0.0)] = 0.001  # m above the board (collision margin)
+    place_attempts: Pos = 80
+    resample_rounds: NonNeg = 3
+    friction: PosFloat = 0.8
+    density: PosFloat = 350.0  # kg/m^3 of the convex hull
+
+    @model_validator(mode="after")
+    def _ranges(self) -> "PhysicsConfig":
+        _check_range(self.min_settle_steps, self.max_settle_steps, "min_settle_steps/max_settle_steps")
+        return self
+
+
+class Profile(_Strict):
+    """A whole run profile. ``name`` must match the file name."""
+
+    name: str
+    description: str = ""
+    seed: NonNeg = 0
+    #: worker processes for sharded stages; 0 = one per CPU core
+    workers: NonNeg = 0
+    objects: ObjectsConfig = ObjectsConfig()
+    generation: GenerationConfig = GenerationConfig()
+    physics: PhysicsConfig = PhysicsConfig()
+    #: the file it was loaded from (worker processes reload it from there)
+    _source: str = PrivateAttr(default="")
+
+    @property
+    def source(self) -> str:
+        return self._source or self.name
+
+    def digest(self, *sections: str) -> str:
+        """Stable hash of the named sections (all when none), for shard reuse decisions."""
+        data = self.model_dump(mode="json")
+        if sections:
+            data = {k: data[k] for k in sections}
+        blob = json.dumps(data, sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+    def worker_count(self) -> int:
+        import os
+
+        return self.workers or max(1, os.cpu_count() or 1)
+
+
+def profiles_dir() -> Path:
+    return assets_dir() / "profiles"
+
+
+def available_profiles() -> list[str]:
+    return sorted(p.stem for p in profiles_dir().glob("*.yaml"))
+
+
+def _format_validation(err: ValidationError, path: Path) -> str:
+    lines = [f"invalid profile {path}:"]
+    for e in err.errors():
+        key = ".".join(str(x) for x in e["loc"]) or "(top level)"
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key (check the spelling; see docs/CONFIG.md for the keys)"
+        lines.append(f"  {key}: {msg}")
+    return "\n".join(lines)
+
+
+def load_yaml(path: Path) -> dict:
+    """Read a YAML mapping, raising ConfigError naming the file on any problem."""
+    if not path.exists():
+        raise ConfigError(f"file not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise ConfigError(f"cannot parse {path}: {e}") from e
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
+    return data
+
+
+def load_profile(name_or_path: str | Path) -> Profile:
+    """Load and validate a profile by name (``ci``, ``quick``, ``paper``) or by file path."""
+    path = Path(name_or_path)
+    if path.suffix not in (".yaml", ".yml"):
+        path = profiles_dir() / f"{name_or_path}.yaml"
+        if not path.exists():
+            raise ConfigError(
+                f"unknown profile {name_or_path!r}: no file {path} "
+                f"(available: {', '.join(available_profiles())})"
+            )
+    data = load_yaml(path)
+    try:
+        profile = Profile.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(_format_validation(e, path)) from None
+    if profile.name != path.stem:
+        raise ConfigError(f"invalid profile {path}:\n  name: {profile.name!r} must match the file name {path.stem!r}")
+    profile._source = str(path)
+    # Cross-file checks (priors, containers, categories) so that errors surface before work.
+    from hms.priors import load_priors
+    from hms.containers import load_container_models
+
+    models = load_container_models(assets_dir() / profile.generation.containers)
+    for split in ("train", "test"):
+        load_priors(profile, split, container_models=models)
+    from hms.priors import load_categories
+
+    unknown = sorted(set(profile.generation.stackable_categories) - set(load_categories()))
+    if unknown:
+        raise ConfigError(f"invalid profile {path}:\n  generation.stackable_categories: unknown categor(y/ies) {unknown}")
+    return profile

@@ -1,0 +1,161 @@
+"""The generation stages as plain functions: storage layouts, then settled placements.
+
+Files (see docs/DATA.md):
+    runs/<profile>/layouts/<split>/shard-NNNNN.json      houses with objects, no poses
+    runs/<profile>/placements/<split>/shard-NNNNN.json   the same houses with settled poses
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from functools import lru_cache
+from pathlib import Path
+
+from hms.config import Profile, load_profile
+from hms.containers import load_container_models
+from hms.objects.build import library_dir, load_library
+from hms.objects.library import ObjectLibrary
+from hms.paths import assets_dir, profile_dir
+from hms.priors import load_priors
+from hms.scene_graph import House, read_houses, write_houses
+from hms.shards import ProgressFn, Shard, StageResult, run_shards
+
+SPLITS = ("train", "test")
+
+
+def n_graphs(profile: Profile, split: str) -> int:
+    return profile.generation.train_graphs if split == "train" else profile.generation.test_graphs
+
+
+def shard_ranges(profile: Profile, split: str) -> list[range]:
+    n, k = n_graphs(profile, split), profile.generation.graphs_per_shard
+    return [range(i, min(i + k, n)) for i in range(0, n, k)]
+
+
+def stage_dir(profile: Profile, stage: str, split: str) -> Path:
+    return profile_dir(profile.name) / stage / split
+
+
+def shard_path(profile: Profile, stage: str, split: str, index: int) -> Path:
+    return stage_dir(profile, stage, split) / f"shard-{index:05d}.json"
+
+
+@lru_cache(maxsize=4)
+def _cached_profile(ref: str) -> Profile:
+    return load_profile(ref)
+
+
+@lru_cache(maxsize=4)
+def _cached_library(root: str, mtime: float) -> ObjectLibrary:
+    return ObjectLibrary.load(Path(root))
+
+
+def _library(profile: Profile) -> ObjectLibrary:
+    root = library_dir(profile)
+    path = root / ObjectLibrary.FILE
+    if not path.exists():
+        load_library(profile)  # raises the helpful error
+    return _cached_library(str(root), path.stat().st_mtime)
+
+
+def _meta(shard: Shard, profile: Profile, houses: range) -> dict:
+    return {
+        "stage": shard.stage,
+        "split": shard.split,
+        "shard": shard.index,
+        "houses": [houses.start, houses.stop],
+        "profile": profile.name,
+        "seed": profile.seed,
+        "input_digest": shard.input_digest(),
+    }
+
+
+# --- storage layouts -----------------------------------------------------------------------
+
+def layout_shards(profile: Profile) -> list[Shard]:
+    lib_file = library_dir(profile) / ObjectLibrary.FILE
+    g = profile.generation
+    inputs = (lib_file, assets_dir() / g.priors_train, assets_dir() / g.priors_test, assets_dir() / g.containers,
+              assets_dir() / "categories.yaml")
+    out = []
+    for split in SPLITS:
+        for i, _ in enumerate(shard_ranges(profile, split)):
+            out.append(Shard("layouts", split, i, shard_path(profile, "layouts", split, i), inputs,
+                             profile.digest("seed", "generation"), profile.source))
+    return out
+
+
+def _layout_worker(shard: Shard) -> dict:
+    from hms.layout import LayoutStats, sample_house
+
+    profile = _cached_profile(shard.profile_ref)
+    library = _library(profile)
+    models = load_container_models(assets_dir() / profile.generation.containers)
+    priors = load_priors(profile, shard.split, container_models=models)
+    houses_range = shard_ranges(profile, shard.split)[shard.index]
+    stats = LayoutStats()
+    houses = [sample_house(profile, priors, models, library, shard.split, i, stats) for i in houses_range]
+    write_houses(shard.output, houses, _meta(shard, profile, houses_range))
+    return dict(stats.counts)
+
+
+def build_layouts(profile: Profile, progress: ProgressFn | None = None) -> StageResult:
+    """Sample the storage layouts of every train and test house (sharded, resumable)."""
+    library = _library(profile)
+    for split in SPLITS:
+        library.check_covers(load_priors(profile, split).categories(), f"priors ({split}) of profile {profile.name}")
+    return run_shards(layout_shards(profile), _layout_worker, profile.worker_count(), progress)
+
+
+# --- physics settling ----------------------------------------------------------------------
+
+def placement_shards(profile: Profile) -> list[Shard]:
+    lib_file = library_dir(profile) / ObjectLibrary.FILE
+    out = []
+    for split in SPLITS:
+        for i, _ in enumerate(shard_ranges(profile, split)):
+            src = shard_path(profile, "layouts", split, i)
+            if not src.exists():
+                raise FileNotFoundError(
+                    f"{src} is missing: materialise storage_layouts first "
+                    f"(hms run --profile {profile.name} --select storage_layouts)"
+                )
+            out.append(Shard("placements", split, i, shard_path(profile, "placements", split, i), (src, lib_file),
+                             profile.digest("seed", "generation", "physics"), profile.source))
+    return out
+
+
+_WORLD = None
+
+
+def _placement_worker(shard: Shard) -> dict:
+    from hms.physics import ShelfWorld
+    from hms.placement import place_house
+
+    global _WORLD
+    if _WORLD is None:
+        _WORLD = ShelfWorld()
+    profile = _cached_profile(shard.profile_ref)
+    library = _library(profile)
+    _, houses = read_houses(shard.inputs[0])
+    t0 = time.perf_counter()
+    stats: Counter = Counter()
+    for h in houses:
+        stats.update(place_house(h, library, profile, _WORLD))
+    stats["settle_seconds"] = time.perf_counter() - t0
+    write_houses(shard.output, houses, _meta(shard, profile, shard_ranges(profile, shard.split)[shard.index]))
+    return dict(stats)
+
+
+def build_placements(profile: Profile, progress: ProgressFn | None = None) -> StageResult:
+    """Place and settle the objects of every shelf with pybullet (sharded, resumable)."""
+    return run_shards(placement_shards(profile), _placement_worker, profile.worker_count(), progress)
+
+
+def load_houses(profile: Profile, stage: str, split: str) -> list[House]:
+    """All houses of a split from a stage's shards, in index order."""
+    out = []
+    for i, _ in enumerate(shard_ranges(profile, split)):
+        out.extend(read_houses(shard_path(profile, stage, split, i))[1])
+    return out

@@ -1,0 +1,173 @@
+"""Storage layout sampling: rooms, containers in rooms, shelves, and the objects on each shelf.
+
+One house is drawn from the priors of its split with a generator seeded by (profile seed, split,
+house index), so houses are independent of each other and of how they are sharded. Per house:
+
+1. each container of the priors is absent with its ``absent_prob``, else put in a room drawn from
+   its room probabilities, and built from one of its label's parametric variants;
+2. each of its prior shelves gets its categories; per category and side a number of objects
+   (``objects_per_side`` for a half shelf, ``objects_per_whole_shelf`` for a whole one), kept
+   within ``objects_per_shelf`` and within what the shelf area can hold;
+3. object models are drawn without replacement within the house, so each model occurs once;
+   a category whose models run out yields fewer objects (counted in the statistics);
+4. shelves without objects, containers without shelves and rooms without containers are dropped.
+
+Unlike the authors' generator, a category may appear in several containers of one house (the
+paper's text: the same container type in several rooms with different contents).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hms.config import Profile
+from hms.containers import ContainerModel
+from hms.objects.library import ObjectLibrary, ObjectModel
+from hms.priors import ROOMS, Priors
+from hms.scene_graph import Container, House, ObjectInstance, Room, Shelf
+
+SPLIT_CODE = {"train": 1, "test": 2}
+
+
+def house_rng(seed: int, split: str, index: int, stage: int) -> np.random.Generator:
+    """Independent stream per (seed, split, house, stage): reruns and shards agree."""
+    return np.random.default_rng([seed, SPLIT_CODE[split], index, stage])
+
+
+def pose_weights(model: ObjectModel, upright_weight: float) -> np.ndarray:
+    """Probabilities of the model's stable poses, biased towards standing the way it was made."""
+    w = np.array([sp.probability * (upright_weight if sp.upright else 1.0) for sp in model.stable_poses])
+    return w / w.sum()
+
+
+def expected_footprint(model: ObjectModel, upright_weight: float, scale: float = 1.0) -> float:
+    w = pose_weights(model, upright_weight)
+    return float(sum(wi * sp.footprint() for wi, sp in zip(w, model.stable_poses))) * scale**2
+
+
+@dataclass
+class LayoutStats:
+    """What happened while sampling, summed over houses (asset metadata)."""
+
+    counts: Counter = field(default_factory=Counter)
+
+    def add(self, key: str, n: int = 1) -> None:
+        self.counts[key] += n
+
+
+def _counts_for_shelf(rng, shelf_cats, profile: Profile) -> list[int]:
+    g = profile.generation
+    counts = []
+    for side, _ in shelf_cats:
+        lo, hi = g.objects_per_whole_shelf if side == "whole" else g.objects_per_side
+        counts.append(int(rng.integers(lo, hi + 1)))
+    lo, hi = g.objects_per_shelf
+    while sum(counts) < lo:
+        counts[int(np.argmin(counts))] += 1
+    while sum(counts) > hi:
+        counts[int(np.argmax(counts))] -= 1
+    return counts
+
+
+def sample_house(
+    profile: Profile,
+    priors: Priors,
+    container_models: dict[str, list[ContainerModel]],
+    library: ObjectLibrary,
+    split: str,
+    index: int,
+    stats: LayoutStats | None = None,
+) -> House:
+    g = profile.generation
+    rng = house_rng(profile.seed, split, index, stage=0)
+    stats = stats or LayoutStats()
+    by_cat = library.by_category()
+    # per category, a random order of its models; drawing pops from the front (no reuse in a house)
+    pools = {c: [ms[i] for i in rng.permutation(len(ms))] for c, ms in sorted(by_cat.items())}
+
+    rooms: dict[str, list[Container]] = {}
+    next_container = next_shelf = next_object = 0
+    for cp in priors.containers:
+        if rng.random() < cp.absent_prob:
+            continue
+        names = [r for r, _ in cp.rooms]
+        probs = np.array([p for _, p in cp.rooms])
+        room = names[int(rng.choice(len(names), p=probs / probs.sum()))]
+        variants = container_models[cp.label]
+        model = variants[int(rng.integers(len(variants)))]
+        container = Container(
+            id=f"c{next_container}",
+            prior=cp.name,
+            label=cp.label,
+            variant=model.variant,
+            size=(model.width, model.depth, model.height),
+            volume=model.volume,
+        )
+        next_container += 1
+        for sp in cp.shelves:
+            geom = model.shelf(sp.slot)
+            counts = _counts_for_shelf(rng, sp.categories, profile)
+            objects: list[ObjectInstance] = []
+            for (side, cat), n in zip(sp.categories, counts):
+                region = geom.area * (1.0 if side == "whole" else 0.5)
+                if cat in g.stackable_categories:
+                    region *= 2.0  # flat objects of these categories may be piled two high
+                used_area = 0.0
+                for _ in range(n):
+                    if not pools[cat]:
+                        stats.add("category_exhausted")
+                        break
+                    m = pools[cat][0]
+                    scale = float(rng.uniform(*g.scale_jitter))
+                    area = expected_footprint(m, g.upright_weight, scale)
+                    if used_area + area > g.max_fill * region and len(objects) >= 1:
+                        stats.add("shelf_area_full")
+                        break
+                    pools[cat].pop(0)
+                    used_area += area
+                    objects.append(
+                        ObjectInstance(
+                            id=f"o{next_object}",
+                            model_id=m.id,
+                            category=cat,
+                            class_label=m.class_label,
+                            description=m.description,
+                            side=side,
+                            scale=scale,
+                        )
+                    )
+                    next_object += 1
+            if len(objects) < g.objects_per_shelf[0]:
+                # cannot meet the minimum: return its models to the pools and leave the shelf out
+                stats.add("shelf_dropped_too_few_objects")
+                for o in objects:
+                    pools[o.category].insert(0, library.get(o.model_id))
+                continue
+            container.shelves.append(
+                Shelf(
+                    id=f"s{next_shelf}",
+                    slot=sp.slot,
+                    categories=list(sp.categories),
+                    width=geom.width,
+                    depth=geom.depth,
+                    clearance=geom.clearance,
+                    thickness=geom.thickness,
+                    board_z=geom.board_z,
+                    objects=objects,
+                )
+            )
+            next_shelf += 1
+        if container.shelves:
+            rooms.setdefault(room, []).append(container)
+        else:
+            stats.add("container_dropped_empty")
+    house = House(id=f"{split}_{index:05d}", split=split, index=index, seed=profile.seed)
+    for k, label in enumerate(r for r in ROOMS if r in rooms):
+        house.rooms.append(Room(id=f"r{k}", label=label, containers=rooms[label]))
+    stats.add("houses")
+    for key, n in house.counts().items():
+        stats.add(key, n)
+    return house

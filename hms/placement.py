@@ -1,0 +1,151 @@
+"""Place and settle every shelf of a house; writes the settled poses into the scene graph.
+
+Objects are packed largest footprint first. An object that finds no free footprint, or fails
+verification after settling, is re-placed; when its model cannot be placed at all it is replaced
+by another model of the same category not yet used in the house (smallest first), and only then
+dropped. Counts of each outcome go into the shelf's ``settle`` report.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+
+from hms.config import Profile
+from hms.containers import ShelfGeometry
+from hms.layout import expected_footprint, house_rng
+from hms.objects.library import ObjectLibrary
+from hms.physics import Placement, ShelfWorld, propose, settle
+from hms.scene_graph import House, ObjectInstance, Pose, Shelf
+
+
+def shelf_geometry(shelf: Shelf) -> ShelfGeometry:
+    return ShelfGeometry(
+        width=shelf.width, depth=shelf.depth, clearance=shelf.clearance, thickness=shelf.thickness, board_z=shelf.board_z
+    )
+
+
+class _ShelfPlacer:
+    def __init__(self, profile: Profile, library: ObjectLibrary, geom: ShelfGeometry, rng, unused: dict, stats: Counter):
+        self.profile, self.library, self.geom, self.rng = profile, library, geom, rng
+        self.unused, self.stats = unused, stats
+        self.instances: dict[str, ObjectInstance] = {}
+
+    def _try(self, key, model, scale, side, taken) -> Placement | None:
+        got = propose(self.rng, self.library, model, scale, side, self.geom, taken, self.profile.physics, self.profile.generation)
+        if got is None:
+            return None
+        R, pos, slot, h = got
+        return Placement(key=key, model=model, scale=scale, side=side, rotation=R, position=pos, slot=slot, height=h)
+
+    def place(self, inst: ObjectInstance, taken) -> Placement | None:
+        """Place an instance; replace its model by an unused one of its category if it cannot fit."""
+        pl = self._try(inst.id, self.library.get(inst.model_id), inst.scale, inst.side, taken)
+        if pl is not None:
+            return pl
+        g = self.profile.generation
+        candidates = sorted(self.unused.get(inst.category, []), key=lambda m: (expected_footprint(m, g.upright_weight), m.id))
+        for m in candidates:
+            pl = self._try(inst.id, m, inst.scale, inst.side, taken)
+            if pl is not None:
+                self.unused[inst.category].remove(m)
+                self.unused[inst.category].append(self.library.get(inst.model_id))  # the old one is free again
+                inst.model_id, inst.description, inst.class_label = m.id, m.description, m.class_label
+                self.stats["model_replaced"] += 1
+                return pl
+        return None
+
+    def resample(self, failed: Placement, taken) -> Placement | None:
+        self.stats["resampled_after_settling"] += 1
+        return self.place(self.instances[failed.key], taken)
+
+
+def place_house(house: House, library: ObjectLibrary, profile: Profile, world: ShelfWorld) -> Counter:
+    """Settle all shelves of ``house`` in place (poses, settle reports); return outcome counts."""
+    stats: Counter = Counter()
+    used = {o.model_id for o in house.objects()}
+    unused = {c: [m for m in ms if m.id not in used] for c, ms in library.by_category().items()}
+    g = profile.generation
+    for k, (_, shelf) in enumerate(house.shelves()):
+        geom = shelf_geometry(shelf)
+        rng = house_rng(profile.seed, house.split, house.index, stage=100 + k)
+        placer = _ShelfPlacer(profile, library, geom, rng, unused, stats)
+        order = sorted(
+            shelf.objects, key=lambda o: (-expected_footprint(library.get(o.model_id), g.upright_weight, o.scale), o.id)
+        )
+        placements, taken, not_placed = [], [], []
+        for inst in order:
+            placer.instances[inst.id] = inst
+            pl = placer.place(inst, taken)
+            if pl is None:
+                not_placed.append(inst.id)
+                continue
+            placements.append(pl)
+            taken.append(pl.slot)
+        stats["objects"] += len(shelf.objects)
+        stats["no_free_footprint"] += len(not_placed)
+        # top up to the shelf minimum with unused models of the shelf's categories (smallest first);
+        # place() swaps in the next smallest when one does not fit
+        next_id = 1 + max((int(o.id[1:]) for o in house.objects()), default=-1)
+        full = set()
+        while len(placements) < g.objects_per_shelf[0] and len(full) < len(shelf.categories):
+            for side, cat in shelf.categories:
+                if len(placements) >= g.objects_per_shelf[0] or (side, cat) in full:
+                    continue
+                pool = sorted(unused.get(cat, []), key=lambda m: (expected_footprint(m, g.upright_weight), m.id))
+                if not pool:
+                    full.add((side, cat))
+                    continue
+                m = pool[0]
+                unused[cat].remove(m)
+                inst = ObjectInstance(id=f"o{next_id}", model_id=m.id, category=cat, class_label=m.class_label,
+                                      description=m.description, side=side, scale=float(rng.uniform(*g.scale_jitter)))
+                placer.instances[inst.id] = inst
+                pl = placer.place(inst, taken)
+                if pl is None:
+                    unused[cat].append(m)
+                    full.add((side, cat))
+                    continue
+                shelf.objects.append(inst)
+                placements.append(pl)
+                taken.append(pl.slot)
+                next_id += 1
+                stats["topped_up"] += 1
+        settled, report = settle(world, placements, geom, library, profile.physics, placer.resample)
+        for reason, n in report.failures.items():
+            stats[f"failed_{reason}"] += n
+        stats["settled"] += len(settled)
+        stats["dropped"] += len(report.dropped) + len(not_placed)
+        stats["shelves"] += 1
+        stats["steps"] += report.steps
+        final = {pl.key: pl for pl in settled}
+        shelf.objects = [o for o in shelf.objects if o.id in final]
+        for o in shelf.objects:
+            pl = final[o.id]
+            o.pose = Pose(tuple(float(v) for v in pl.final_position), tuple(float(v) for v in _canonical(pl.final_orientation)))
+        rep = report.as_dict()
+        rep["not_placed"] = not_placed
+        shelf.settle = rep
+    # a shelf that ended below the minimum is left out (and then empty containers and rooms),
+    # so the settled houses keep the layout invariants
+    for room in house.rooms:
+        for c in room.containers:
+            kept = [s for s in c.shelves if len(s.objects) >= g.objects_per_shelf[0]]
+            stats["shelves_dropped_below_minimum"] += len(c.shelves) - len(kept)
+            c.shelves = kept
+        room.containers = [c for c in room.containers if c.shelves]
+    house.rooms = [r for r in house.rooms if r.containers]
+    for k, r in enumerate(house.rooms):
+        r.id = f"r{k}"
+    return stats
+
+
+def _round_robin(categories, rounds: int = 16):
+    """(side, category) pairs in turn, so a top-up spreads over the shelf's categories."""
+    for _ in range(rounds):
+        yield from categories
+
+
+def _canonical(q: np.ndarray) -> np.ndarray:
+    return -q if q[3] < 0 else q

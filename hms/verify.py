@@ -1,0 +1,144 @@
+"""Invariants of the generated data, checked from the files alone (used by the asset checks).
+
+Each function returns a list of problems (empty = passed) and a summary dict for metadata.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+
+from hms.config import Profile
+from hms.objects.library import ObjectLibrary
+from hms.scene_graph import House
+
+
+def check_library(library: ObjectLibrary, categories: set[str], min_per_category: int = 1) -> tuple[list[str], dict]:
+    """Every category has models; every model has files, a stable pose and loads in pybullet."""
+    from hms.physics import bullet_client
+
+    problems = []
+    by_cat = library.by_category()
+    for c in sorted(categories):
+        n = len([m for m in by_cat.get(c, []) if m.variant_of is None])
+        if n < min_per_category:
+            problems.append(f"category {c}: {n} distinct models, need {min_per_category}")
+    p, client = bullet_client()
+    try:
+        for m in library.models:
+            for rel in (m.visual_mesh, m.collision_mesh) + ((m.texture,) if m.texture else ()):
+                if not library.path(rel).exists():
+                    problems.append(f"{m.id}: missing file {rel}")
+            if not m.stable_poses or abs(sum(s.probability for s in m.stable_poses) - 1.0) > 1e-3:
+                problems.append(f"{m.id}: stable pose probabilities do not sum to 1")
+            col = client.createCollisionShape(p.GEOM_MESH, fileName=str(library.path(m.collision_mesh)))
+            if col < 0:
+                problems.append(f"{m.id}: pybullet cannot load its collision mesh")
+    finally:
+        client.disconnect()
+    summary = {"models": len(library), "categories": len(by_cat), "per_category": {c: len(v) for c, v in sorted(by_cat.items())}}
+    return problems, summary
+
+
+def check_layouts(houses: list[House], profile: Profile, split: str) -> tuple[list[str], dict]:
+    g = profile.generation
+    problems = []
+    expected = g.train_graphs if split == "train" else g.test_graphs
+    if len(houses) != expected:
+        problems.append(f"{split}: {len(houses)} houses, profile asks for {expected}")
+    per_shelf = []
+    for h in houses:
+        models = Counter(o.model_id for o in h.objects())
+        ids = Counter(o.id for o in h.objects())
+        for mid, n in models.items():
+            if n > 1:
+                problems.append(f"{h.id}: model {mid} occurs {n} times")
+        for oid, n in ids.items():
+            if n > 1:
+                problems.append(f"{h.id}: object id {oid} occurs {n} times")
+        if not h.rooms:
+            problems.append(f"{h.id}: no rooms")
+        for r in h.rooms:
+            if not r.containers:
+                problems.append(f"{h.id}/{r.id}: room without containers")
+            for c in r.containers:
+                if not c.shelves:
+                    problems.append(f"{h.id}/{c.id}: container without shelves")
+                for s in c.shelves:
+                    n = len(s.objects)
+                    per_shelf.append(n)
+                    cats = {cat for _, cat in s.categories}
+                    if not 1 <= len(cats) <= 2:
+                        problems.append(f"{h.id}/{s.id}: {len(cats)} categories")
+                    if not g.objects_per_shelf[0] <= n <= g.objects_per_shelf[1]:
+                        problems.append(f"{h.id}/{s.id}: {n} objects, outside {list(g.objects_per_shelf)}")
+                    for o in s.objects:
+                        if o.category not in cats:
+                            problems.append(f"{h.id}/{s.id}/{o.id}: category {o.category} not on this shelf")
+    counts = [h.counts() for h in houses]
+    summary = {
+        "houses": len(houses),
+        "mean_per_house": {k: round(float(np.mean([c[k] for c in counts])), 2) for k in counts[0]} if counts else {},
+        "objects_per_shelf": [int(min(per_shelf)), int(max(per_shelf))] if per_shelf else [],
+    }
+    return problems, summary
+
+
+def check_placements(
+    houses: list[House], library: ObjectLibrary, profile: Profile, max_shelves: int | None = None, rest_steps: int = 48
+) -> tuple[list[str], dict]:
+    """Rebuild shelves from the stored poses and check them in pybullet.
+
+    Every object: has a pose, lies inside its shelf, penetrates nothing deeper than
+    ``max_penetration`` and stays put (moves < 2 mm) over ``rest_steps`` more simulation steps.
+    """
+    from hms.physics import Placement, ShelfWorld, Slot
+    from hms.placement import shelf_geometry
+    from scipy.spatial.transform import Rotation
+
+    cfg = profile.physics
+    problems: list[str] = []
+    shelves = [(h, s) for h in houses for _, s in h.shelves()]
+    if max_shelves is not None and len(shelves) > max_shelves:
+        step = len(shelves) / max_shelves
+        shelves = [shelves[int(i * step)] for i in range(max_shelves)]
+    world = ShelfWorld()
+    worst_pen = worst_move = 0.0
+    try:
+        for h, s in shelves:
+            geom = shelf_geometry(s)
+            world.reset(geom, cfg)
+            bodies = []
+            for o in s.objects:
+                if o.pose is None:
+                    problems.append(f"{h.id}/{s.id}/{o.id}: no pose")
+                    continue
+                pos = np.array(o.pose.position)
+                pl = Placement(o.id, library.get(o.model_id), o.scale, o.side, Rotation.from_quat(o.pose.orientation).as_matrix(),
+                               pos, Slot((0, 0, 0, 0), 0, o.category, False), 0.0)
+                bodies.append((o, world.add(pl, library, cfg), pos))
+                if not (abs(pos[0]) <= geom.width / 2 and abs(pos[1]) <= geom.depth / 2 and 0 < pos[2] < geom.clearance):
+                    problems.append(f"{h.id}/{s.id}/{o.id}: outside its shelf")
+            world.client.performCollisionDetection()
+            for o, b, _ in bodies:
+                deepest = -min((cp[8] for cp in world.client.getContactPoints(bodyA=b)), default=0.0)
+                worst_pen = max(worst_pen, deepest)
+                if deepest > cfg.max_penetration:
+                    problems.append(f"{h.id}/{s.id}/{o.id}: penetrates {deepest * 1000:.2f} mm")
+            for _ in range(rest_steps):
+                world.client.stepSimulation()
+            for o, b, pos in bodies:
+                moved = float(np.linalg.norm(np.array(world.client.getBasePositionAndOrientation(b)[0]) - pos))
+                worst_move = max(worst_move, moved)
+                if moved > 0.002:
+                    problems.append(f"{h.id}/{s.id}/{o.id}: not at rest (moved {moved * 1000:.1f} mm in {rest_steps} steps)")
+    finally:
+        world.close()
+    summary = {
+        "shelves_checked": len(shelves),
+        "objects_checked": sum(len(s.objects) for _, s in shelves),
+        "worst_penetration_mm": round(worst_pen * 1000, 3),
+        "worst_rest_motion_mm": round(worst_move * 1000, 3),
+    }
+    return problems, summary

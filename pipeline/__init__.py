@@ -1,0 +1,1 @@
+"""The Dagster code location of the HMS pipeline (``pipeline.definitions:defs``)."""

@@ -1,0 +1,76 @@
+"""Stages ``layouts`` and ``physics``: storage layouts sampled from the priors, then settled shelves."""
+
+
+from dagster import AssetExecutionContext, MaterializeResult, MetadataValue, asset
+
+from hms.generation import build_layouts, build_placements, stage_dir
+from hms.shards import StageResult
+from pipeline.progress import log_progress
+from pipeline.resources import HMSProfile
+
+
+def _stage_metadata(profile, stage: str, result: StageResult) -> dict:
+    return {
+        "profile": profile.name,
+        "shards_run": len(result.ran),
+        "shards_reused": len(result.reused),
+        "seconds": round(result.seconds, 2),
+        "path": MetadataValue.path(str(stage_dir(profile, stage, "train").parent)),
+    }
+
+
+@asset(
+    group_name="layouts",
+    deps=["object_library"],
+    description="Rooms, containers, shelves and the objects on each shelf, sampled from the storage priors "
+    "(train houses from train priors, test houses from test priors).",
+)
+def storage_layouts(context: AssetExecutionContext, hms: HMSProfile) -> MaterializeResult:
+    profile = hms.load()
+    result = build_layouts(profile, progress=log_progress(context, "storage_layouts"))
+    s = result.stats
+    houses = max(1, s.get("houses", 0))
+    meta = _stage_metadata(profile, "layouts", result)
+    if s:  # summed over all shards, reused ones included (their stats files)
+        meta.update(
+            {
+                "houses": int(s.get("houses", 0)),
+                "rooms_per_house": round(s.get("rooms", 0) / houses, 2),
+                "containers_per_house": round(s.get("containers", 0) / houses, 2),
+                "shelves_per_house": round(s.get("shelves", 0) / houses, 2),
+                "objects_per_house": round(s.get("objects", 0) / houses, 2),
+                "sampling_events": MetadataValue.json(
+                    {k: int(v) for k, v in sorted(s.items()) if k not in ("houses", "rooms", "containers", "shelves", "objects")}
+                ),
+            }
+        )
+    return MaterializeResult(metadata=meta)
+
+
+@asset(
+    group_name="physics",
+    deps=["storage_layouts"],
+    description="Every shelf's objects placed in stable poses on free footprints and settled with pybullet; "
+    "verified (on shelf, no penetration deeper than 1 mm, at rest), failures resampled.",
+)
+def object_placements(context: AssetExecutionContext, hms: HMSProfile) -> MaterializeResult:
+    profile = hms.load()
+    result = build_placements(profile, progress=log_progress(context, "object_placements"))
+    s = result.stats
+    meta = _stage_metadata(profile, "placements", result)
+    if s:
+        shelves = max(1, s.get("shelves", 0))
+        objects = max(1, s.get("objects", 0))
+        failed_first = sum(v for k, v in s.items() if k.startswith("failed_"))
+        meta.update(
+            {
+                "shelves": int(s.get("shelves", 0)),
+                "objects_settled": int(s.get("settled", 0)),
+                "settle_ms_per_shelf": round(1000 * s.get("settle_seconds", 0) / shelves, 1),
+                "failed_verification_rate": round(failed_first / objects, 4),
+                "no_free_footprint_rate": round(s.get("no_free_footprint", 0) / objects, 4),
+                "dropped_rate": round(s.get("dropped", 0) / objects, 4),
+                "outcomes": MetadataValue.json({k: int(v) for k, v in sorted(s.items()) if k != "settle_seconds"}),
+            }
+        )
+    return MaterializeResult(metadata=meta)

@@ -1,0 +1,59 @@
+"""Asset checks: the data invariants of each stage, recomputed from the files."""
+
+
+from dagster import AssetCheckResult, AssetCheckSeverity, MetadataValue, asset_check
+
+from hms.generation import SPLITS, load_houses
+from hms.objects.build import load_library
+from hms.priors import load_priors
+from hms.verify import check_layouts, check_library, check_placements
+from pipeline.resources import HMSProfile
+
+MAX_LISTED = 20
+
+
+def _result(problems: list[str], summary: dict) -> AssetCheckResult:
+    return AssetCheckResult(
+        passed=not problems,
+        severity=AssetCheckSeverity.ERROR,
+        metadata={
+            "problems": len(problems),
+            "first_problems": MetadataValue.md("\n".join(f"- {p}" for p in problems[:MAX_LISTED]) or "none"),
+            "summary": MetadataValue.json(summary),
+        },
+    )
+
+
+@asset_check(asset="object_library", description="Every prior category has models; every model has its files, "
+             "stable poses summing to 1, and a collision mesh that pybullet loads.")
+def library_complete(hms: HMSProfile) -> AssetCheckResult:
+    profile = hms.load()
+    cats = set().union(*(load_priors(profile, s).categories() for s in SPLITS))
+    return _result(*check_library(load_library(profile), cats))
+
+
+@asset_check(asset="storage_layouts", description="House counts per split; 1-2 categories and 4-15 objects per shelf; "
+             "objects only of their shelf's categories; no model twice in a house; no empty container or room.")
+def layouts_valid(hms: HMSProfile) -> AssetCheckResult:
+    profile = hms.load()
+    problems, summary = [], {}
+    for split in SPLITS:
+        p, s = check_layouts(load_houses(profile, "layouts", split), profile, split)
+        problems += p
+        summary[split] = s
+    return _result(problems, summary)
+
+
+@asset_check(asset="object_placements", description="Settled shelves rebuilt in pybullet from the stored poses: every "
+             "object inside its shelf, no penetration deeper than max_penetration, at rest; layout invariants still hold.")
+def placements_verified(hms: HMSProfile) -> AssetCheckResult:
+    profile = hms.load()
+    library = load_library(profile)
+    problems, summary = [], {}
+    for split in SPLITS:
+        houses = load_houses(profile, "placements", split)
+        p1, s1 = check_layouts(houses, profile, split)
+        p2, s2 = check_placements(houses, library, profile, max_shelves=400)
+        problems += p1 + p2
+        summary[split] = {**s1, **s2}
+    return _result(problems, summary)

@@ -1,0 +1,176 @@
+"""``hms``: the command line of the HMS pipeline.
+
+    hms run --profile quick                      materialise every asset (through Dagster)
+    hms run --profile ci --select storage_layouts+   one asset and what depends on it
+    hms dev                                       the Dagster UI on http://127.0.0.1:3000
+    hms profiles                                  list and validate the run profiles
+    hms objects --profile ci [--json]             list the object library
+
+Runs go through the Dagster instance of the repository's ``dagster.yaml`` (storage under
+``runs/dagster``), so they show up in ``hms dev``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+from hms.config import ConfigError, available_profiles, load_profile
+from hms.paths import repo_root
+
+
+def _instance():
+    from dagster import DagsterInstance
+
+    root = repo_root()
+    os.environ.setdefault("DAGSTER_HOME", str(root))
+    os.chdir(root)  # dagster.yaml's storage paths are relative to the repository root
+    return DagsterInstance.from_config(str(root))
+
+
+def cmd_run(args) -> int:
+    from dagster import materialize
+
+    from pipeline.definitions import ALL_ASSETS, ALL_CHECKS
+    from pipeline.resources import HMSProfile
+
+    profile = load_profile(args.profile)  # validate before any work starts
+    os.environ["HMS_PROGRESS_BAR"] = "0" if args.no_progress else "1"
+    log_level = args.log_level or ("INFO" if args.no_progress else "WARNING")
+    selection = args.select or "*"
+    print(f"hms run: profile {profile.name} ({profile.source}), selection {selection!r}", file=sys.stderr)
+    result = materialize(
+        [*ALL_ASSETS, *ALL_CHECKS],
+        selection=selection,
+        instance=_instance(),
+        resources={"hms": HMSProfile(profile=profile.source)},
+        run_config={"loggers": {"console": {"config": {"log_level": log_level}}}},
+        raise_on_error=False,
+        tags={"hms/profile": profile.name},
+    )
+    checks = [e.event_specific_data for e in result.all_events if e.event_type_value == "ASSET_CHECK_EVALUATION"]
+    for e in result.all_events:
+        if e.event_type_value == "ASSET_MATERIALIZATION":
+            m = e.event_specific_data.materialization
+            brief = {k: v.value for k, v in m.metadata.items() if isinstance(v.value, (int, float, str)) and k != "path"}
+            print(f"materialised {m.asset_key.to_user_string()}: " + ", ".join(f"{k}={v}" for k, v in brief.items()),
+                  file=sys.stderr)
+    for ev in checks:
+        print(f"check {ev.asset_check_key.asset_key.to_user_string()}:{ev.asset_check_key.name}: "
+              f"{'passed' if ev.passed else 'FAILED'}", file=sys.stderr)
+    failed_checks = [ev for ev in checks if not ev.passed]
+    for ev in failed_checks:
+        md = ev.metadata.get("first_problems")
+        if md is not None:
+            print(md.value, file=sys.stderr)
+    if not result.success:
+        for e in result.all_events:
+            if e.is_failure and e.event_specific_data is not None and getattr(e.event_specific_data, "error", None):
+                err = e.event_specific_data.error
+                cause = err
+                while cause.cause is not None:
+                    cause = cause.cause
+                print(f"error in {e.step_key}: {cause.message.strip()}", file=sys.stderr)
+        print(f"hms run: FAILED (run {result.run_id}, see `hms dev` for the logs)", file=sys.stderr)
+        return 1
+    if failed_checks:
+        print(f"hms run: assets materialised but {len(failed_checks)} check(s) failed", file=sys.stderr)
+        return 1
+    print(f"hms run: done, outputs in runs/{profile.name}/ (run {result.run_id})", file=sys.stderr)
+    return 0
+
+
+def cmd_dev(args) -> int:
+    root = repo_root()
+    env = dict(os.environ, DAGSTER_HOME=str(root))
+    if args.profile:
+        env["HMS_PROFILE"] = args.profile
+    cmd = [sys.executable, "-m", "dagster", "dev", "-h", "127.0.0.1", "-p", str(args.port)]
+    print(f"hms dev: Dagster UI on http://127.0.0.1:{args.port} (Ctrl-C stops it)", file=sys.stderr)
+    # default signal handlers, so that SIGINT/SIGTERM reach dagster even from a background job
+    proc = subprocess.Popen(cmd, cwd=root, env=env, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        return proc.wait()
+    except KeyboardInterrupt:
+        proc.send_signal(signal.SIGINT)
+        return proc.wait()
+
+
+def cmd_profiles(args) -> int:
+    bad = 0
+    for name in available_profiles():
+        try:
+            p = load_profile(name)
+            print(f"{name:8s} {p.generation.train_graphs:5d} train / {p.generation.test_graphs:4d} test graphs, "
+                  f"objects: {p.objects.source:10s} {p.description}")
+        except ConfigError as e:
+            bad += 1
+            print(f"{name:8s} INVALID: {e}")
+    return 1 if bad else 0
+
+
+def cmd_objects(args) -> int:
+    from hms.objects.build import load_library
+
+    profile = load_profile(args.profile)
+    lib = load_library(profile)
+    rows = [
+        {"id": m.id, "category": m.category, "description": m.description, "source": m.source,
+         "licence": m.licence, "status": "imported", "procedural": m.procedural, "variant_of": m.variant_of}
+        for m in sorted(lib.models, key=lambda m: (m.category, m.id))
+    ] + [{"id": k, "category": None, "description": None, "source": None, "licence": None, "status": f"skipped: {why}"}
+         for k, why in sorted(lib.skipped.items())]
+    if args.json:
+        print(json.dumps(rows, indent=1))
+        return 0
+    for r in rows:
+        print(f"{r['id']:28s} {str(r['category']):14s} {str(r['source']):11s} {r['status']:9s} {r['description']}")
+    print(f"{len(lib)} models in {len(lib.by_category())} categories, {len(lib.skipped)} skipped ({lib.root})")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="hms", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    r = sub.add_parser("run", help="materialise assets for a profile through Dagster")
+    r.add_argument("--profile", default="quick", help="profile name (%s) or a YAML path; default quick" % ", ".join(available_profiles()))
+    r.add_argument("--select", default=None,
+                   help="Dagster asset selection, e.g. 'storage_layouts', 'object_library+' (default: all)")
+    r.add_argument("--log-level", default=None, choices=["DEBUG", "INFO", "WARNING", "ERROR"],
+                   help="Dagster console log level (default WARNING with progress bars, INFO without); "
+                   "the run's full log is in the Dagster UI either way")
+    r.add_argument("--no-progress", action="store_true", help="no progress bars (log lines only)")
+    r.set_defaults(fn=cmd_run)
+
+    d = sub.add_parser("dev", help="start the Dagster UI (127.0.0.1) on this repository's instance")
+    d.add_argument("--port", type=int, default=3000)
+    d.add_argument("--profile", default=None, help="profile the UI materialises with (default $HMS_PROFILE or quick)")
+    d.set_defaults(fn=cmd_dev)
+
+    p = sub.add_parser("profiles", help="list and validate the run profiles in assets/profiles/")
+    p.set_defaults(fn=cmd_profiles)
+
+    o = sub.add_parser("objects", help="list the object library of a profile")
+    o.add_argument("--profile", default="quick")
+    o.add_argument("--json", action="store_true", help="print a JSON list (keys id, category, description, source, status, ...)")
+    o.set_defaults(fn=cmd_objects)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.fn(args)
+    except (ConfigError, FileNotFoundError) as e:
+        print(f"hms: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,17 @@
+"""The one Dagster entry point: ``dagster dev`` (via pyproject's [tool.dagster]) and ``hms run`` load ``defs``.
+
+Stages, in order: objects -> layouts -> physics. The profile comes from the ``hms`` resource
+(default: ``$HMS_PROFILE`` or ``quick``); outputs go under ``runs/<profile>/``.
+"""
+
+from dagster import Definitions
+
+from pipeline.assets.generation import object_placements, storage_layouts
+from pipeline.assets.objects import object_library
+from pipeline.checks import layouts_valid, library_complete, placements_verified
+from pipeline.resources import HMSProfile
+
+ALL_ASSETS = [object_library, storage_layouts, object_placements]
+ALL_CHECKS = [library_complete, layouts_valid, placements_verified]
+
+defs = Definitions(assets=ALL_ASSETS, asset_checks=ALL_CHECKS, resources={"hms": HMSProfile()})

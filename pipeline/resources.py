@@ -1,0 +1,22 @@
+"""Resources: which profile a run uses. Everything else follows from the profile file."""
+
+
+import os
+
+from dagster import ConfigurableResource
+from pydantic import Field
+
+from hms.config import Profile, load_profile
+
+
+def default_profile() -> str:
+    return os.environ.get("HMS_PROFILE", "quick")
+
+
+class HMSProfile(ConfigurableResource):
+    """The run profile (``assets/profiles/<name>.yaml``, or a path to a profile file)."""
+
+    profile: str = Field(default_factory=default_profile, description="profile name (ci, quick, paper) or YAML path")
+
+    def load(self) -> Profile:
+        return load_profile(self.profile)
