@@ -66,15 +66,16 @@ class GenerationConfig(_Strict):
     yaw_jitter: Annotated[float, Field(ge=0.0, le=math.pi)] = 0.15 * math.pi / 2
     #: per-instance scale jitter on metric models
     scale_jitter: tuple[PosFloat, PosFloat] = (0.9, 1.1)
-    #: stable poses in which a model stands the way it was made are this much more likely
-    upright_weight: Annotated[float, Field(ge=1.0)] = 6.0
+    #: chance that an object stands the way it was made (a bottle on its base), when that pose is
+    #: stable; otherwise its pose is drawn from the stable-pose probabilities
+    upright_prob: Prob = 0.8
     #: a category stops getting objects when their footprints would cover more than this share
     #: of its part of the shelf (room is needed for free placement without stacking)
     max_fill: Annotated[float, Field(gt=0.0, le=1.0)] = 0.6
     #: chance that an object is turned a quarter from facing the camera (shoes toe first)
     quarter_turn_prob: Prob = 0.3
     #: categories whose flat objects may be piled on each other when the floor is full
-    stackable_categories: tuple[str, ...] = ("board_games", "towels", "plating", "video_games", "computer")
+    stackable_categories: tuple[str, ...] = ("board_games", "towels", "plating", "video_games")
 
     @model_validator(mode="after")
     def _ranges(self) -> "GenerationConfig":
@@ -89,11 +90,13 @@ class PhysicsConfig(_Strict):
     """Placement and settling tolerances (pybullet, DIRECT)."""
 
     timestep: PosFloat = 1.0 / 240.0
+    #: constraint solver iterations per step (pybullet's default is 50; objects put at rest need few)
+    solver_iterations: Pos = 20
     #: settling always runs at least this many steps (a velocity test alone passes at step 1)
     min_settle_steps: Pos = 24
     max_settle_steps: Pos = 480
-    rest_linear_velocity: PosFloat = 0.01  # m/s
-    rest_angular_velocity: PosFloat = 0.2  # rad/s
+    rest_linear_velocity: PosFloat = 0.005  # m/s
+    rest_angular_velocity: PosFloat = 0.1  # rad/s
     max_penetration: PosFloat = 0.001  # m
     max_drift: PosFloat = 0.01  # m, placed -> settled
     max_tilt: PosFloat = 0.35  # rad, placed -> settled

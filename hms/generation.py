@@ -135,7 +135,10 @@ def _placement_worker(shard: Shard) -> dict:
 
     global _WORLD
     if _WORLD is None:
+        import atexit
+
         _WORLD = ShelfWorld()
+        atexit.register(_WORLD.close)
     profile = _cached_profile(shard.profile_ref)
     library = _library(profile)
     _, houses = read_houses(shard.inputs[0])

@@ -37,14 +37,18 @@ def house_rng(seed: int, split: str, index: int, stage: int) -> np.random.Genera
     return np.random.default_rng([seed, SPLIT_CODE[split], index, stage])
 
 
-def pose_weights(model: ObjectModel, upright_weight: float) -> np.ndarray:
-    """Probabilities of the model's stable poses, biased towards standing the way it was made."""
-    w = np.array([sp.probability * (upright_weight if sp.upright else 1.0) for sp in model.stable_poses])
-    return w / w.sum()
+def pose_weights(model: ObjectModel, upright_prob: float) -> np.ndarray:
+    """Probabilities of the model's stable poses as a person stocks a shelf: standing the way it
+    was made with probability ``upright_prob`` (when it can), else as physics would drop it."""
+    p = np.array([sp.probability for sp in model.stable_poses], dtype=float)
+    up = np.array([sp.upright for sp in model.stable_poses])
+    if up.any() and (~up).any():
+        p = np.where(up, upright_prob * p / p[up].sum(), (1.0 - upright_prob) * p / p[~up].sum())
+    return p / p.sum()
 
 
-def expected_footprint(model: ObjectModel, upright_weight: float, scale: float = 1.0) -> float:
-    w = pose_weights(model, upright_weight)
+def expected_footprint(model: ObjectModel, upright_prob: float, scale: float = 1.0) -> float:
+    w = pose_weights(model, upright_prob)
     return float(sum(wi * sp.footprint() for wi, sp in zip(w, model.stable_poses))) * scale**2
 
 
@@ -122,7 +126,7 @@ def sample_house(
                         break
                     m = pools[cat][0]
                     scale = float(rng.uniform(*g.scale_jitter))
-                    area = expected_footprint(m, g.upright_weight, scale)
+                    area = expected_footprint(m, g.upright_prob, scale)
                     if used_area + area > g.max_fill * region and len(objects) >= 1:
                         stats.add("shelf_area_full")
                         break

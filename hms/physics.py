@@ -59,6 +59,31 @@ def bullet_client():
         return p, bc.BulletClient(connection_mode=p.DIRECT)
 
 
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """Rotation matrix -> unit quaternion (x, y, z, w); Shepperd's method, a few microseconds."""
+    t = R[0, 0] + R[1, 1] + R[2, 2]
+    if t > 0:
+        s = 2.0 * math.sqrt(1.0 + t)
+        q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s]
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        q = [0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s]
+    elif R[1, 1] > R[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        q = [(R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s]
+    q = np.array(q)
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0 else q
+
+
+@lru_cache(maxsize=4096)
+def _hull_vertex_list(path: str) -> list:
+    return hull_vertices(path).tolist()
+
+
 @lru_cache(maxsize=4096)
 def hull_vertices(path: str) -> np.ndarray:
     """Vertices of an OBJ collision hull (cached per process)."""
@@ -90,7 +115,7 @@ class Placement:
 
     @property
     def quaternion(self) -> np.ndarray:
-        return Rotation.from_matrix(self.rotation).as_quat()
+        return matrix_to_quat(self.rotation)
 
 
 def side_region(geom: ShelfGeometry, side: str) -> tuple[float, float]:
@@ -134,22 +159,28 @@ def propose(
     Returns (rotation, position, slot, height) or None when nothing was found.
     """
     verts = hull_vertices(str(library.path(model.collision_mesh))) * scale
-    weights = pose_weights(model, gen.upright_weight)
+    weights = pose_weights(model, gen.upright_prob)
     xr = side_region(geom, side)
     yr = (-geom.depth / 2 + WALL_MARGIN, geom.depth / 2 - WALL_MARGIN)
     stackable = model.category in gen.stackable_categories
 
+    pose_mats = _pose_matrices(model)
+    cum = np.cumsum(weights)
+
     def draw_pose():
-        k = int(rng.choice(len(weights), p=weights))
+        k = min(int(np.searchsorted(cum, rng.random() * cum[-1], side="right")), len(cum) - 1)
         yaw = float(rng.uniform(-gen.yaw_jitter, gen.yaw_jitter))
         if rng.random() < gen.quarter_turn_prob:
             yaw += math.pi / 2  # e.g. shoes toe first, games spine first
-        R = Rotation.from_euler("z", yaw).as_matrix() @ Rotation.from_quat(model.stable_poses[k].orientation).as_matrix()
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        R = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]]) @ pose_mats[k]
         v = verts @ R.T
-        return R, v.min(axis=0), v.max(axis=0), model.stable_poses[k].upright
+        lo, hi = v.min(axis=0), v.max(axis=0)
+        flat = stackable and model.stable_poses[k].upright and _flat_top(v, lo, hi)
+        return R, lo, hi, flat
 
     for _ in range(cfg.place_attempts):
-        R, lo, hi, upright = draw_pose()
+        R, lo, hi, flat = draw_pose()
         if hi[2] - lo[2] > geom.clearance - 0.005:
             continue  # too tall for this shelf in this pose
         x_min, x_max = xr[0] - lo[0], xr[1] - hi[0]
@@ -162,14 +193,14 @@ def propose(
             continue
         pos = np.array([x, y, -lo[2] + cfg.rest_clearance])
         h = float(hi[2] - lo[2])
-        return R, pos, Slot(fp, h + cfg.rest_clearance, model.category, stackable and upright), h
+        return R, pos, Slot(fp, h + cfg.rest_clearance, model.category, flat), h
     if not stackable:
         return None
     supports = [s for s in taken if s.flat_top and not s.occupied and s.category == model.category]
     for _ in range(cfg.place_attempts if supports else 0):
         sup = supports[int(rng.integers(len(supports)))]
-        R, lo, hi, upright = draw_pose()
-        if not upright or sup.top + hi[2] - lo[2] > geom.clearance - 0.005:
+        R, lo, hi, flat = draw_pose()
+        if not flat or sup.top + hi[2] - lo[2] > geom.clearance - 0.005:
             continue
         a0, a1, b0, b1 = sup.footprint
         # centre over the middle half of the one below: may overhang, but its weight is supported
@@ -188,6 +219,29 @@ def propose(
     return None
 
 
+@lru_cache(maxsize=4096)
+def _pose_matrices_cached(model_id: str, quats: tuple) -> tuple[np.ndarray, ...]:
+    return tuple(Rotation.from_quat(q).as_matrix() for q in quats)
+
+
+def _pose_matrices(model: ObjectModel) -> tuple[np.ndarray, ...]:
+    return _pose_matrices_cached(model.id, tuple(sp.orientation for sp in model.stable_poses))
+
+
+def _flat_top(v: np.ndarray, lo: np.ndarray, hi: np.ndarray, min_share: float = 0.6) -> bool:
+    """Whether the hull's top face covers ``min_share`` of its footprint (something can rest on it)."""
+    top = v[v[:, 2] > hi[2] - 0.002][:, :2]
+    if len(top) < 3:
+        return False
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        area = ConvexHull(top).volume  # in 2D, "volume" is the area
+    except QhullError:
+        return False
+    return area >= min_share * (hi[0] - lo[0]) * (hi[1] - lo[1])
+
+
 def _inside(fp, outer) -> bool:
     return fp[0] >= outer[0] and fp[1] <= outer[1] and fp[2] >= outer[2] and fp[3] <= outer[3]
 
@@ -204,21 +258,23 @@ class ShelfWorld:
         self.p, self.client = bullet_client()
 
     def close(self) -> None:
-        self.client.disconnect()
+        if self.client._client >= 0:
+            self.p.disconnect(physicsClientId=self.client._client)
+            self.client._client = -1  # so BulletClient.__del__ does nothing at interpreter exit
 
     def reset(self, geom: ShelfGeometry, cfg: PhysicsConfig) -> None:
         c = self.client
         c.resetSimulation()
-        c.setPhysicsEngineParameter(deterministicOverlappingPairs=1, numSolverIterations=50)
+        c.setPhysicsEngineParameter(deterministicOverlappingPairs=1, numSolverIterations=cfg.solver_iterations)
         c.setGravity(0, 0, -9.81)
         c.setTimeStep(cfg.timestep)
         self.bay = build_shelf_bay(self.p, geom, client=c._client)
 
     def add(self, pl: Placement, library: ObjectLibrary, cfg: PhysicsConfig, position=None) -> int:
         c = self.client
-        col = c.createCollisionShape(
-            self.p.GEOM_MESH, fileName=str(library.path(pl.model.collision_mesh)), meshScale=[pl.scale] * 3
-        )
+        # the hull's vertices directly (cached per process): no OBJ parsing per shelf
+        verts = _hull_vertex_list(str(library.path(pl.model.collision_mesh)))
+        col = c.createCollisionShape(self.p.GEOM_MESH, vertices=verts, meshScale=[pl.scale] * 3)
         mass = max(0.01, cfg.density * pl.model.volume * pl.scale**3)
         pos = pl.position if position is None else position
         body = c.createMultiBody(mass, col, -1, basePosition=list(pos), baseOrientation=list(pl.quaternion))

@@ -45,7 +45,7 @@ class _ShelfPlacer:
         if pl is not None:
             return pl
         g = self.profile.generation
-        candidates = sorted(self.unused.get(inst.category, []), key=lambda m: (expected_footprint(m, g.upright_weight), m.id))
+        candidates = sorted(self.unused.get(inst.category, []), key=lambda m: (expected_footprint(m, g.upright_prob), m.id))
         for m in candidates:
             pl = self._try(inst.id, m, inst.scale, inst.side, taken)
             if pl is not None:
@@ -72,7 +72,7 @@ def place_house(house: House, library: ObjectLibrary, profile: Profile, world: S
         rng = house_rng(profile.seed, house.split, house.index, stage=100 + k)
         placer = _ShelfPlacer(profile, library, geom, rng, unused, stats)
         order = sorted(
-            shelf.objects, key=lambda o: (-expected_footprint(library.get(o.model_id), g.upright_weight, o.scale), o.id)
+            shelf.objects, key=lambda o: (-expected_footprint(library.get(o.model_id), g.upright_prob, o.scale), o.id)
         )
         placements, taken, not_placed = [], [], []
         for inst in order:
@@ -93,7 +93,7 @@ def place_house(house: House, library: ObjectLibrary, profile: Profile, world: S
             for side, cat in shelf.categories:
                 if len(placements) >= g.objects_per_shelf[0] or (side, cat) in full:
                     continue
-                pool = sorted(unused.get(cat, []), key=lambda m: (expected_footprint(m, g.upright_weight), m.id))
+                pool = sorted(unused.get(cat, []), key=lambda m: (expected_footprint(m, g.upright_prob), m.id))
                 if not pool:
                     full.add((side, cat))
                     continue

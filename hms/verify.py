@@ -36,7 +36,8 @@ def check_library(library: ObjectLibrary, categories: set[str], min_per_category
             if col < 0:
                 problems.append(f"{m.id}: pybullet cannot load its collision mesh")
     finally:
-        client.disconnect()
+        p.disconnect(physicsClientId=client._client)
+        client._client = -1
     summary = {"models": len(library), "categories": len(by_cat), "per_category": {c: len(v) for c, v in sorted(by_cat.items())}}
     return problems, summary
 

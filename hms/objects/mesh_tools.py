@@ -27,29 +27,38 @@ def quat_from_matrix(R: np.ndarray) -> tuple[float, float, float, float]:
 
 
 def stable_poses(hull: trimesh.Trimesh, min_probability: float = 0.03, max_poses: int = 8) -> tuple[StablePose, ...]:
-    """Stable resting orientations of a convex hull centred on its centre of mass."""
+    """Stable resting orientations of a convex hull centred on its centre of mass.
+
+    Poses that only differ by a roll about a symmetry axis (a faceted can on each of its side
+    facets) are merged: same height and footprint within 3 mm. The pose standing the way the
+    model was made (its +z up) is kept whenever it is stable at all, however unlikely a random
+    drop would make it: that is how people put bottles on shelves.
+    """
     transforms, probs = trimesh.poses.compute_stable_poses(hull, center_mass=np.zeros(3), n_samples=1)
-    merged: list[tuple[np.ndarray, float, np.ndarray]] = []  # (R, p, world-down in model frame)
+    verts = np.asarray(hull.vertices)
+    groups: list[dict] = []
     for T, pr in zip(transforms, probs):
-        R = T[:3, :3]
+        R = face_front(T[:3, :3], verts)
+        size = np.ptp(verts @ R.T, axis=0)
+        key = np.array([size[2], *sorted(size[:2])])
         down = R.T @ np.array([0.0, 0.0, -1.0])  # which model direction points down
-        for i, (R0, p0, d0) in enumerate(merged):
-            if float(down @ d0) > np.cos(np.radians(20)):
-                merged[i] = (R0, p0 + float(pr), d0)
+        upright = bool(float(down @ np.array([0.0, 0.0, -1.0])) > np.cos(np.radians(20)))
+        for g in groups:
+            if np.all(np.abs(g["key"] - key) < 0.003) and g["upright"] == upright:
+                g["p"] += float(pr)
                 break
         else:
-            merged.append((R, float(pr), down))
-    merged.sort(key=lambda m: -m[1])
-    kept = [m for m in merged if m[1] >= min_probability][:max_poses] or merged[:1]
-    total = sum(m[1] for m in kept)
-    verts = np.asarray(hull.vertices)
-    out = []
-    for R, p, down in kept:
-        R = face_front(R, verts)
-        upright = bool(float(down @ np.array([0.0, 0.0, -1.0])) > np.cos(np.radians(20)))
-        size = np.ptp(verts @ R.T, axis=0)
-        out.append(StablePose(quat_from_matrix(R), round(p / total, 6), upright, tuple(float(v) for v in size)))
-    return tuple(out)
+            groups.append({"R": R, "p": float(pr), "key": key, "size": size, "upright": upright})
+    groups.sort(key=lambda g: -g["p"])
+    kept = [g for g in groups if g["p"] >= min_probability][:max_poses] or groups[:1]
+    up = [g for g in groups if g["upright"]]
+    if up and not any(g["upright"] for g in kept):
+        kept = kept[: max_poses - 1] + up[:1]
+    total = sum(g["p"] for g in kept)
+    return tuple(
+        StablePose(quat_from_matrix(g["R"]), round(g["p"] / total, 6), g["upright"], tuple(float(v) for v in g["size"]))
+        for g in kept
+    )
 
 
 def face_front(R: np.ndarray, verts: np.ndarray) -> np.ndarray:

@@ -1,0 +1,90 @@
+"""Real Dagster materialisation in process: assets, checks, determinism, resume, corrupt files."""
+
+from __future__ import annotations
+
+import hashlib
+
+import pytest
+
+from hms.generation import build_placements, load_houses, shard_path, stage_dir
+from hms.scene_graph import read_houses
+
+
+def _digests(folder):
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.rglob("shard-*[0-9].json"))}
+
+
+def test_ci_run_materialises_everything_and_checks_pass(ci_run):
+    assert ci_run.success
+    keys = {m.asset_key.to_user_string() for m in ci_run.asset_materializations_for_node("object_library")}
+    assert keys == {"object_library"}
+    evaluations = [e.event_specific_data for e in ci_run.all_events if e.event_type_value == "ASSET_CHECK_EVALUATION"]
+    assert {ev.asset_check_key.name for ev in evaluations} == {"library_complete", "layouts_valid", "placements_verified"}
+    assert all(ev.passed for ev in evaluations), [(ev.asset_check_key.name, ev.metadata) for ev in evaluations]
+
+
+def test_metadata_reports_counts_and_failures(ci_run):
+    (mat,) = ci_run.asset_materializations_for_node("object_placements")
+    md = {k: v.value for k, v in mat.metadata.items()}
+    assert md["shelves"] > 0 and md["objects_settled"] > 0
+    assert 0.0 <= md["failed_verification_rate"] < 0.2
+    assert "outcomes" in md and md["settle_ms_per_shelf"] > 0
+    (lay,) = ci_run.asset_materializations_for_node("storage_layouts")
+    assert lay.metadata["houses"].value == 6
+
+
+def test_every_object_has_a_settled_pose(ci_run, ci_profile):
+    for split in ("train", "test"):
+        houses = load_houses(ci_profile, "placements", split)
+        assert len(houses) == (4 if split == "train" else 2)
+        for h in houses:
+            for _, s in h.shelves():
+                assert s.settle["verified"]
+                for o in s.objects:
+                    assert o.pose is not None and 0 < o.pose.position[2] < s.clearance
+
+
+def test_rerun_reuses_shards_and_regeneration_is_byte_identical(ci_run, ci_profile):
+    placements = stage_dir(ci_profile, "placements", "train").parent
+    before = _digests(placements)
+    again = build_placements(ci_profile)
+    assert again.ran == [] and len(again.reused) == 3  # nothing to redo
+    # interrupted run: one shard lost -> only that shard runs, with the same bytes
+    lost = shard_path(ci_profile, "placements", "train", 1)
+    lost.unlink()
+    resumed = build_placements(ci_profile)
+    assert resumed.ran == ["placements/train/00001"] and len(resumed.reused) == 2
+    assert _digests(placements) == before
+    # a full regeneration from scratch gives the same bytes too
+    for p in placements.rglob("shard-*"):
+        p.unlink()
+    build_placements(ci_profile)
+    assert _digests(placements) == before
+
+
+def test_corrupt_shard_is_regenerated_and_reading_it_names_the_file(ci_run, ci_profile):
+    path = shard_path(ci_profile, "placements", "test", 0)
+    good = path.read_bytes()
+    path.write_text('{"meta": {"input_digest": "x"}, "houses": [')  # truncated
+    with pytest.raises(ValueError, match=r"shard-00000\.json is corrupt.*delete it and rerun"):
+        read_houses(path)
+    result = build_placements(ci_profile)
+    assert result.ran == ["placements/test/00000"]
+    assert path.read_bytes() == good
+
+
+def test_no_temporary_files_are_left_behind(ci_run, ci_profile):
+    from hms.paths import profile_dir
+
+    assert not list(profile_dir(ci_profile.name).rglob("*.tmp"))
+
+
+def test_missing_upstream_gives_a_clear_error(runs_dir, profile_file):
+    from hms.config import load_profile
+    from hms.generation import build_layouts
+
+    profile = load_profile(profile_file(name="ci_empty"))
+    with pytest.raises(FileNotFoundError, match=r"materialise the object_library asset first"):
+        build_layouts(profile)
+    with pytest.raises(FileNotFoundError, match=r"materialise storage_layouts first"):
+        build_placements(profile)
