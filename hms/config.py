@@ -113,6 +113,37 @@ class PhysicsConfig(_Strict):
         return self
 
 
+class RenderConfig(_Strict):
+    """Shelf images (pybullet TinyRenderer, CPU) and object crops."""
+
+    width: Annotated[int, Field(ge=32, le=1920)] = 320
+    height: Annotated[int, Field(ge=24, le=1440)] = 240
+    fov: Annotated[float, Field(gt=5.0, lt=120.0)] = 53.0  # vertical, degrees (the authors' 53)
+    #: shadows make composites inexact (1-2% of pixels off by up to 20/255); off by default
+    shadows: bool = False
+    crop_size: Annotated[int, Field(ge=8, le=512)] = 64
+    crop_scale: Annotated[float, Field(ge=1.0, le=4.0)] = 1.2  # crop side / larger bbox side
+
+
+class DetectorConfig(_Strict):
+    """The simulated detector and the occlusion relations."""
+
+    #: an object is detected when at least this share of its pixels is visible (paper: 0.7)
+    min_visible: Prob = 0.7
+    #: o occludes t when o is in front of at least this share of t's pixels
+    occluder_min_fraction: Prob = 0.02
+
+
+class SplitConfig(_Strict):
+    """The train/test split of targets."""
+
+    #: object models per category held out: they appear anywhere but are targets only in test
+    held_out_per_category: Pos = 1
+    #: a test house without a hidden held-out object gets one planted behind others, up to this
+    #: many tries per house
+    plant_attempts: Pos = 12
+
+
 class Profile(_Strict):
     """A whole run profile. ``name`` must match the file name."""
 
@@ -124,6 +155,9 @@ class Profile(_Strict):
     objects: ObjectsConfig = ObjectsConfig()
     generation: GenerationConfig = GenerationConfig()
     physics: PhysicsConfig = PhysicsConfig()
+    render: RenderConfig = RenderConfig()
+    detector: DetectorConfig = DetectorConfig()
+    split: SplitConfig = SplitConfig()
     #: the file it was loaded from (worker processes reload it from there)
     _source: str = PrivateAttr(default="")
 

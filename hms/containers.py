@@ -121,37 +121,35 @@ def load_container_models(path: Path) -> dict[str, list[ContainerModel]]:
     return out
 
 
-def build_shelf_bay(p, geom: ShelfGeometry, colours: ContainerModel | None = None, client: int = 0) -> int:
-    """Create one static shelf bay in a pybullet world (board, side walls, back, ceiling).
-
-    Objects are placed in the shelf frame, so the board's top surface is the plane z = 0.
-    Returns the body id. ``p`` is the pybullet module (passed in to keep imports local).
-    """
+def bay_parts(geom: ShelfGeometry) -> list[tuple[str, tuple[float, float, float], tuple[float, float, float]]]:
+    """(name, half extents, centre) of the boxes around one shelf, in the shelf frame."""
     t = geom.thickness
     w, d, h = geom.width, geom.depth, geom.clearance
-    # (half extents, centre) per part, in the shelf frame
-    parts = [
-        ((w / 2 + t, d / 2, t / 2), (0.0, 0.0, -t / 2)),  # board
-        ((t / 2, d / 2, h / 2 + t), (-w / 2 - t / 2, 0.0, h / 2)),  # left wall
-        ((t / 2, d / 2, h / 2 + t), (w / 2 + t / 2, 0.0, h / 2)),  # right wall
-        ((w / 2 + t, t / 2, h / 2 + t), (0.0, d / 2 + t / 2, h / 2)),  # back
-        ((w / 2 + t, d / 2, t / 2), (0.0, 0.0, h + t / 2)),  # ceiling (next board or roof)
+    return [
+        ("board", (w / 2 + t, d / 2, t / 2), (0.0, 0.0, -t / 2)),
+        ("left", (t / 2, d / 2, h / 2 + t), (-w / 2 - t / 2, 0.0, h / 2)),
+        ("right", (t / 2, d / 2, h / 2 + t), (w / 2 + t / 2, 0.0, h / 2)),
+        ("back", (w / 2 + t, t / 2, h / 2 + t), (0.0, d / 2 + t / 2, h / 2)),
+        ("ceiling", (w / 2 + t, d / 2, t / 2), (0.0, 0.0, h + t / 2)),
     ]
-    rgba = [(0.7, 0.55, 0.4, 1.0)] * 5
+
+
+def build_shelf_bay(p, geom: ShelfGeometry, colours: ContainerModel | None = None, client: int = 0,
+                    visual: bool = False) -> list[int]:
+    """Create one static shelf bay in a pybullet world (board, side walls, back, ceiling).
+
+    Objects are placed in the shelf frame, so the board's top surface is the plane z = 0. One
+    static body per part, so each can carry its own material when rendered (``visual=True``).
+    Returns the body ids. ``p`` is the pybullet module (passed in to keep imports local).
+    """
+    rgba = {"board": (0.7, 0.55, 0.4, 1.0), "left": (0.75, 0.6, 0.45, 1.0), "right": (0.75, 0.6, 0.45, 1.0),
+            "back": (0.8, 0.66, 0.5, 1.0), "ceiling": (0.7, 0.55, 0.4, 1.0)}
     if colours is not None:
-        rgba = [colours.board, colours.interior, colours.interior, colours.interior, colours.board]
-    col = p.createCollisionShapeArray(
-        [p.GEOM_BOX] * len(parts),
-        halfExtents=[he for he, _ in parts],
-        collisionFramePositions=[c for _, c in parts],
-        physicsClientId=client,
-    )
-    vis = p.createVisualShapeArray(
-        [p.GEOM_BOX] * len(parts),
-        halfExtents=[he for he, _ in parts],
-        visualFramePositions=[c for _, c in parts],
-        physicsClientId=client,
-    )
-    body = p.createMultiBody(0, col, vis, physicsClientId=client)
-    p.changeVisualShape(body, -1, rgbaColor=list(rgba[0]), physicsClientId=client)
-    return body
+        rgba = {"board": colours.board, "left": colours.interior, "right": colours.interior,
+                "back": colours.interior, "ceiling": colours.board}
+    bodies = []
+    for name, he, centre in bay_parts(geom):
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=he, physicsClientId=client)
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=he, rgbaColor=list(rgba[name]), physicsClientId=client) if visual else -1
+        bodies.append(p.createMultiBody(0, col, vis, basePosition=centre, physicsClientId=client))
+    return bodies

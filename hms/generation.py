@@ -82,7 +82,7 @@ def layout_shards(profile: Profile) -> list[Shard]:
     for split in SPLITS:
         for i, _ in enumerate(shard_ranges(profile, split)):
             out.append(Shard("layouts", split, i, shard_path(profile, "layouts", split, i), inputs,
-                             profile.digest("seed", "generation"), profile.source))
+                             profile.digest("seed", "generation", "split"), profile.source))
     return out
 
 
@@ -122,7 +122,7 @@ def placement_shards(profile: Profile) -> list[Shard]:
                     f"(hms run --profile {profile.name} --select storage_layouts)"
                 )
             out.append(Shard("placements", split, i, shard_path(profile, "placements", split, i), (src, lib_file),
-                             profile.digest("seed", "generation", "physics"), profile.source))
+                             profile.digest("seed", "generation", "physics", "render", "detector", "split"), profile.source))
     return out
 
 
@@ -146,6 +146,10 @@ def _placement_worker(shard: Shard) -> dict:
     stats: Counter = Counter()
     for h in houses:
         stats.update(place_house(h, library, profile, _WORLD))
+        if h.split == "test":
+            from hms.planting import ensure_hidden_held_out
+
+            stats.update(ensure_hidden_held_out(h, library, profile, _WORLD, _renderer(profile)))
     stats["settle_seconds"] = time.perf_counter() - t0
     write_houses(shard.output, houses, _meta(shard, profile, shard_ranges(profile, shard.split)[shard.index]))
     return dict(stats)
@@ -161,4 +165,132 @@ def load_houses(profile: Profile, stage: str, split: str) -> list[House]:
     out = []
     for i, _ in enumerate(shard_ranges(profile, split)):
         out.extend(read_houses(shard_path(profile, stage, split, i))[1])
+    return out
+
+
+# --- renders -------------------------------------------------------------------------------
+
+_RENDERER = None
+
+
+def _renderer(profile: Profile):
+    global _RENDERER
+    if _RENDERER is None:
+        import atexit
+
+        from hms.render import ShelfRenderer
+
+        _RENDERER = ShelfRenderer(shadows=profile.render.shadows)
+        atexit.register(_RENDERER.close)
+    return _RENDERER
+
+
+def render_shards(profile: Profile) -> list[Shard]:
+    lib_file = library_dir(profile) / ObjectLibrary.FILE
+    out = []
+    for split in SPLITS:
+        for i, _ in enumerate(shard_ranges(profile, split)):
+            src = shard_path(profile, "placements", split, i)
+            if not src.exists():
+                raise FileNotFoundError(
+                    f"{src} is missing: materialise object_placements first "
+                    f"(hms run --profile {profile.name} --select object_placements)"
+                )
+            out.append(Shard("renders", split, i, shard_path(profile, "renders", split, i), (src, lib_file),
+                             profile.digest("render", "detector"), profile.source))
+    return out
+
+
+def _render_worker(shard: Shard) -> dict:
+    from hms.dataset import render_house
+
+    profile = _cached_profile(shard.profile_ref)
+    library = _library(profile)
+    _, houses = read_houses(shard.inputs[0])
+    t0 = time.perf_counter()
+    stats: Counter = Counter()
+    for h in houses:
+        stats.update(render_house(h, library, profile, _renderer(profile)))
+    stats["render_seconds"] = time.perf_counter() - t0
+    write_houses(shard.output, houses, _meta(shard, profile, shard_ranges(profile, shard.split)[shard.index]))
+    return dict(stats)
+
+
+def build_renders(profile: Profile, progress: ProgressFn | None = None) -> StageResult:
+    """Render every shelf as depth layers; visibility, detections, occluders, crops (sharded)."""
+    return run_shards(render_shards(profile), _render_worker, profile.worker_count(), progress)
+
+
+# --- train/test split ----------------------------------------------------------------------
+
+def split_shards(profile: Profile) -> list[Shard]:
+    lib_file = library_dir(profile) / ObjectLibrary.FILE
+    out = []
+    for split in SPLITS:
+        for i, _ in enumerate(shard_ranges(profile, split)):
+            src = shard_path(profile, "renders", split, i)
+            if not src.exists():
+                raise FileNotFoundError(
+                    f"{src} is missing: materialise renders first (hms run --profile {profile.name} --select renders)"
+                )
+            out.append(Shard("dataset", split, i, shard_path(profile, "dataset", split, i), (src, lib_file),
+                             profile.digest("seed", "split", "detector"), profile.source))
+    return out
+
+
+def _split_worker(shard: Shard) -> dict:
+    import numpy as np
+
+    from hms.io import atomic_write_text
+    from hms.split import assign_targets, held_out_models
+    from hms.scene_graph import dumps, to_jsonable
+
+    profile = _cached_profile(shard.profile_ref)
+    library = _library(profile)
+    held = {m for ms in held_out_models(library, profile).values() for m in ms}
+    _, houses = read_houses(shard.inputs[0])
+    stats: Counter = Counter()
+    entries = []
+    for h in houses:
+        rng = np.random.default_rng([profile.seed, 7002, h.index, 1 if h.split == "train" else 2])
+        assign_targets(h, held, rng, profile.detector.min_visible)
+        path = stage_dir(profile, "dataset", h.split) / f"{h.id}.json"
+        atomic_write_text(path, dumps(to_jsonable(h)))
+        entries.append({"house": h.id, "file": path.name, "target": h.target, "candidates": len(h.candidate_targets)})
+        stats["houses"] += 1
+        stats["candidate_targets"] += len(h.candidate_targets)
+        stats["without_target"] += int(h.split == "test" and h.target is None)
+        stats["without_candidates"] += int(not h.candidate_targets)
+    from hms.scene_graph import dumps as _dumps
+
+    meta = _meta(shard, profile, shard_ranges(profile, shard.split)[shard.index])
+    atomic_write_text(shard.output, _dumps({"meta": meta, "houses": entries}))
+    return dict(stats)
+
+
+def build_split(profile: Profile, progress: ProgressFn | None = None) -> StageResult:
+    """Held-out targets, per-house target(s), one JSON per scene graph and an index (sharded)."""
+    from hms.io import atomic_write_text, read_json
+    from hms.split import held_out_models
+    from hms.scene_graph import dumps
+
+    result = run_shards(split_shards(profile), _split_worker, profile.worker_count(), progress)
+    index = {"profile": profile.name, "seed": profile.seed, "held_out": held_out_models(_library(profile), profile)}
+    for split in SPLITS:
+        rows = []
+        for i, _ in enumerate(shard_ranges(profile, split)):
+            rows += read_json(shard_path(profile, "dataset", split, i))["houses"]
+        index[split] = rows
+    atomic_write_text(profile_dir(profile.name) / "dataset" / "index.json", dumps(index))
+    return result
+
+
+def load_dataset(profile: Profile, split: str) -> list[House]:
+    """The scene graphs of a split with targets, observations and render paths."""
+    from hms.io import read_json
+
+    out = []
+    for i, _ in enumerate(shard_ranges(profile, split)):
+        for row in read_json(shard_path(profile, "dataset", split, i))["houses"]:
+            out.append(House.from_dict(read_json(stage_dir(profile, "dataset", split) / row["file"])))
     return out

@@ -62,6 +62,24 @@ class LayoutStats:
         self.counts[key] += n
 
 
+def _ensure_held_out(rooms: dict, library: ObjectLibrary, profile: Profile, rng, stats: LayoutStats) -> None:
+    """A test house must be able to hide a held-out object: swap one in if chance gave none."""
+    from hms.split import held_out_models
+
+    held = held_out_models(library, profile)
+    objects = [o for cs in rooms.values() for c in cs for s in c.shelves for o in s.objects]
+    used = {o.model_id for o in objects}
+    if any(m in used for ms in held.values() for m in ms):
+        return
+    swappable = [o for o in objects if any(m not in used for m in held.get(o.category, []))]
+    if not swappable:
+        return
+    o = swappable[int(rng.integers(len(swappable)))]
+    m = library.get(next(m for m in held[o.category] if m not in used))
+    o.model_id, o.description, o.class_label = m.id, m.description, m.class_label
+    stats.add("held_out_swapped_in")
+
+
 def _counts_for_shelf(rng, shelf_cats, profile: Profile) -> list[int]:
     g = profile.generation
     counts = []
@@ -168,6 +186,8 @@ def sample_house(
             rooms.setdefault(room, []).append(container)
         else:
             stats.add("container_dropped_empty")
+    if split == "test":
+        _ensure_held_out(rooms, library, profile, rng, stats)
     house = House(id=f"{split}_{index:05d}", split=split, index=index, seed=profile.seed)
     for k, label in enumerate(r for r in ROOMS if r in rooms):
         house.rooms.append(Room(id=f"r{k}", label=label, containers=rooms[label]))

@@ -153,6 +153,7 @@ def propose(
     taken: list[Slot],
     cfg: PhysicsConfig,
     gen,
+    centre: tuple[float, float, float, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, Slot, float] | None:
     """Sample a stable pose and a free footprint (or, failing that, a pile of its own category).
 
@@ -185,6 +186,10 @@ def propose(
             continue  # too tall for this shelf in this pose
         x_min, x_max = xr[0] - lo[0], xr[1] - hi[0]
         y_min, y_max = yr[0] - lo[1], yr[1] - hi[1]
+        if centre is not None:  # confine the footprint's centre
+            cx, cy = (lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2
+            x_min, x_max = max(x_min, centre[0] - cx), min(x_max, centre[1] - cx)
+            y_min, y_max = max(y_min, centre[2] - cy), min(y_max, centre[3] - cy)
         if x_min > x_max or y_min > y_max:
             continue  # does not fit the region in this pose
         x, y = float(rng.uniform(x_min, x_max)), float(rng.uniform(y_min, y_max))
@@ -194,7 +199,7 @@ def propose(
         pos = np.array([x, y, -lo[2] + cfg.rest_clearance])
         h = float(hi[2] - lo[2])
         return R, pos, Slot(fp, h + cfg.rest_clearance, model.category, flat), h
-    if not stackable:
+    if not stackable or centre is not None:
         return None
     supports = [s for s in taken if s.flat_top and not s.occupied and s.category == model.category]
     for _ in range(cfg.place_attempts if supports else 0):

@@ -32,17 +32,20 @@ class _ShelfPlacer:
         self.unused, self.stats = unused, stats
         self.instances: dict[str, ObjectInstance] = {}
 
-    def _try(self, key, model, scale, side, taken) -> Placement | None:
-        got = propose(self.rng, self.library, model, scale, side, self.geom, taken, self.profile.physics, self.profile.generation)
+    def _try(self, key, model, scale, side, taken, centre=None) -> Placement | None:
+        got = propose(self.rng, self.library, model, scale, side, self.geom, taken, self.profile.physics,
+                      self.profile.generation, centre=centre)
         if got is None:
             return None
         R, pos, slot, h = got
         return Placement(key=key, model=model, scale=scale, side=side, rotation=R, position=pos, slot=slot, height=h)
 
-    def place(self, inst: ObjectInstance, taken) -> Placement | None:
-        """Place an instance; replace its model by an unused one of its category if it cannot fit."""
-        pl = self._try(inst.id, self.library.get(inst.model_id), inst.scale, inst.side, taken)
-        if pl is not None:
+    def place(self, inst: ObjectInstance, taken, centre=None) -> Placement | None:
+        """Place an instance; replace its model by an unused one of its category if it cannot fit.
+
+        ``centre`` (x_lo, x_hi, y_lo, y_hi) confines where its centre may go (planting)."""
+        pl = self._try(inst.id, self.library.get(inst.model_id), inst.scale, inst.side, taken, centre)
+        if pl is not None or centre is not None:
             return pl
         g = self.profile.generation
         candidates = sorted(self.unused.get(inst.category, []), key=lambda m: (expected_footprint(m, g.upright_prob), m.id))
@@ -68,65 +71,8 @@ def place_house(house: House, library: ObjectLibrary, profile: Profile, world: S
     unused = {c: [m for m in ms if m.id not in used] for c, ms in library.by_category().items()}
     g = profile.generation
     for k, (_, shelf) in enumerate(house.shelves()):
-        geom = shelf_geometry(shelf)
         rng = house_rng(profile.seed, house.split, house.index, stage=100 + k)
-        placer = _ShelfPlacer(profile, library, geom, rng, unused, stats)
-        order = sorted(
-            shelf.objects, key=lambda o: (-expected_footprint(library.get(o.model_id), g.upright_prob, o.scale), o.id)
-        )
-        placements, taken, not_placed = [], [], []
-        for inst in order:
-            placer.instances[inst.id] = inst
-            pl = placer.place(inst, taken)
-            if pl is None:
-                not_placed.append(inst.id)
-                continue
-            placements.append(pl)
-            taken.append(pl.slot)
-        stats["objects"] += len(shelf.objects)
-        stats["no_free_footprint"] += len(not_placed)
-        # top up to the shelf minimum with unused models of the shelf's categories (smallest first);
-        # place() swaps in the next smallest when one does not fit
-        next_id = 1 + max((int(o.id[1:]) for o in house.objects()), default=-1)
-        full = set()
-        while len(placements) < g.objects_per_shelf[0] and len(full) < len(shelf.categories):
-            for side, cat in shelf.categories:
-                if len(placements) >= g.objects_per_shelf[0] or (side, cat) in full:
-                    continue
-                pool = sorted(unused.get(cat, []), key=lambda m: (expected_footprint(m, g.upright_prob), m.id))
-                if not pool:
-                    full.add((side, cat))
-                    continue
-                m = pool[0]
-                unused[cat].remove(m)
-                inst = ObjectInstance(id=f"o{next_id}", model_id=m.id, category=cat, class_label=m.class_label,
-                                      description=m.description, side=side, scale=float(rng.uniform(*g.scale_jitter)))
-                placer.instances[inst.id] = inst
-                pl = placer.place(inst, taken)
-                if pl is None:
-                    unused[cat].append(m)
-                    full.add((side, cat))
-                    continue
-                shelf.objects.append(inst)
-                placements.append(pl)
-                taken.append(pl.slot)
-                next_id += 1
-                stats["topped_up"] += 1
-        settled, report = settle(world, placements, geom, library, profile.physics, placer.resample)
-        for reason, n in report.failures.items():
-            stats[f"failed_{reason}"] += n
-        stats["settled"] += len(settled)
-        stats["dropped"] += len(report.dropped) + len(not_placed)
-        stats["shelves"] += 1
-        stats["steps"] += report.steps
-        final = {pl.key: pl for pl in settled}
-        shelf.objects = [o for o in shelf.objects if o.id in final]
-        for o in shelf.objects:
-            pl = final[o.id]
-            o.pose = Pose(tuple(float(v) for v in pl.final_position), tuple(float(v) for v in _canonical(pl.final_orientation)))
-        rep = report.as_dict()
-        rep["not_placed"] = not_placed
-        shelf.settle = rep
+        place_shelf(house, shelf, rng, library, profile, world, unused, stats)
     # a shelf that ended below the minimum is left out (and then empty containers and rooms),
     # so the settled houses keep the layout invariants
     for room in house.rooms:
@@ -139,6 +85,103 @@ def place_house(house: House, library: ObjectLibrary, profile: Profile, world: S
     for k, r in enumerate(house.rooms):
         r.id = f"r{k}"
     return stats
+
+
+def place_shelf(house: House, shelf: Shelf, rng, library: ObjectLibrary, profile: Profile, world: ShelfWorld,
+                unused: dict, stats: Counter, plant: str | None = None) -> None:
+    """Place, settle and verify one shelf; write the settled poses and report into ``shelf``.
+
+    ``plant``: an object id to hide: it goes to the back half first, the shelf's object with the
+    largest front silhouette right in front of it, then the rest as usual.
+    """
+    g = profile.generation
+    geom = shelf_geometry(shelf)
+    placer = _ShelfPlacer(profile, library, geom, rng, unused, stats)
+    order = sorted(
+        shelf.objects, key=lambda o: (-expected_footprint(library.get(o.model_id), g.upright_prob, o.scale), o.id)
+    )
+    placements, taken, not_placed = [], [], []
+    if plant is not None:
+        target = next(o for o in order if o.id == plant)
+        others = [o for o in order if o.id != plant]
+        front = max(others, key=lambda o: (_silhouette(library.get(o.model_id), o.scale), o.id), default=None)
+        order = [o for o in others if o is not front]
+        placer.instances[target.id] = target
+        pl = placer.place(target, taken, centre=(-geom.width / 2, geom.width / 2, 0.1 * geom.depth, geom.depth / 2))
+        if pl is None:
+            order = [target] + ([front] if front else []) + order
+        else:
+            placements.append(pl)
+            taken.append(pl.slot)
+            if front is not None:
+                placer.instances[front.id] = front
+                x0, x1, y0, _ = pl.slot.footprint
+                pf = placer.place(front, taken, centre=(x0, x1, -geom.depth / 2, y0))
+                if pf is None:
+                    order = [front] + order
+                else:
+                    placements.append(pf)
+                    taken.append(pf.slot)
+    for inst in order:
+        placer.instances[inst.id] = inst
+        pl = placer.place(inst, taken)
+        if pl is None:
+            not_placed.append(inst.id)
+            continue
+        placements.append(pl)
+        taken.append(pl.slot)
+    stats["objects"] += len(shelf.objects)
+    stats["no_free_footprint"] += len(not_placed)
+    # top up to the shelf minimum with unused models of the shelf's categories (smallest first);
+    # place() swaps in the next smallest when one does not fit
+    next_id = 1 + max((int(o.id[1:]) for o in house.objects()), default=-1)
+    full = set()
+    while len(placements) < g.objects_per_shelf[0] and len(full) < len(shelf.categories):
+        for side, cat in shelf.categories:
+            if len(placements) >= g.objects_per_shelf[0] or (side, cat) in full:
+                continue
+            pool = sorted(unused.get(cat, []), key=lambda m: (expected_footprint(m, g.upright_prob), m.id))
+            if not pool:
+                full.add((side, cat))
+                continue
+            m = pool[0]
+            unused[cat].remove(m)
+            inst = ObjectInstance(id=f"o{next_id}", model_id=m.id, category=cat, class_label=m.class_label,
+                                  description=m.description, side=side, scale=float(rng.uniform(*g.scale_jitter)))
+            placer.instances[inst.id] = inst
+            pl = placer.place(inst, taken)
+            if pl is None:
+                unused[cat].append(m)
+                full.add((side, cat))
+                continue
+            shelf.objects.append(inst)
+            placements.append(pl)
+            taken.append(pl.slot)
+            next_id += 1
+            stats["topped_up"] += 1
+    settled, report = settle(world, placements, geom, library, profile.physics, placer.resample)
+    for reason, n in report.failures.items():
+        stats[f"failed_{reason}"] += n
+    stats["settled"] += len(settled)
+    stats["dropped"] += len(report.dropped) + len(not_placed)
+    stats["shelves"] += 1
+    stats["steps"] += report.steps
+    final = {pl.key: pl for pl in settled}
+    shelf.objects = [o for o in shelf.objects if o.id in final]
+    for o in shelf.objects:
+        pl = final[o.id]
+        o.pose = Pose(tuple(float(v) for v in pl.final_position), tuple(float(v) for v in _canonical(pl.final_orientation)))
+    rep = report.as_dict()
+    rep["not_placed"] = not_placed
+    if plant is not None:
+        rep["planted"] = plant
+    shelf.settle = rep
+
+
+def _silhouette(model, scale: float) -> float:
+    """Front area (width x height) of the model standing upright: how much it can hide."""
+    x, _, z = model.extents
+    return x * z * scale**2
 
 
 def _round_robin(categories, rounds: int = 16):

@@ -34,6 +34,13 @@ class ObjectInstance:
     side: str  # left | right | whole: the part of the shelf its category occupies
     scale: float  # multiplies the model's metric size
     pose: Pose | None = None  # settled pose in the shelf frame; None before placement
+    # --- what the camera sees at the start (renders stage; None before) ---
+    visibility: float | None = None  # visible pixels / pixels alone
+    bbox: tuple[float, float, float, float] | None = None  # visible pixels: cx, cy, w, h, normalised
+    pixels: int | None = None  # pixels when rendered alone
+    detected: bool | None = None  # visibility >= the detector's threshold
+    occluders: list[str] | None = None  # ids of objects in front of it
+    removals: list[str] | None = None  # minimal removal sequence making it detectable
 
     @staticmethod
     def from_dict(d: dict) -> "ObjectInstance":
@@ -55,6 +62,8 @@ class Shelf:
     objects: list[ObjectInstance] = field(default_factory=list)
     #: settling report: attempts, resampled and dropped objects, verification result
     settle: dict | None = None
+    #: render files (relative to runs/<profile>/) and camera
+    render: dict | None = None
 
     @staticmethod
     def from_dict(d: dict) -> "Shelf":
@@ -100,11 +109,16 @@ class House:
     index: int
     seed: int
     rooms: list[Room] = field(default_factory=list)
+    #: dataset split stage: the search target (test houses) and the objects that may be drawn as
+    #: training targets (train houses: hidden, not held out)
+    target: str | None = None
+    candidate_targets: list[str] | None = None
 
     @staticmethod
     def from_dict(d: dict) -> "House":
         return House(
-            id=d["id"], split=d["split"], index=d["index"], seed=d["seed"], rooms=[Room.from_dict(r) for r in d["rooms"]]
+            id=d["id"], split=d["split"], index=d["index"], seed=d["seed"], rooms=[Room.from_dict(r) for r in d["rooms"]],
+            target=d.get("target"), candidate_targets=d.get("candidate_targets"),
         )
 
     # --- traversal -------------------------------------------------------------------------

@@ -143,3 +143,81 @@ def check_placements(
         "worst_rest_motion_mm": round(worst_move * 1000, 3),
     }
     return problems, summary
+
+
+def check_renders(houses: list[House], profile: Profile, max_shelves: int = 60) -> tuple[list[str], dict]:
+    """Observations stored in the JSON agree with the layer files: visibility = visible pixels in
+    the composite / pixels alone, detected iff visibility >= the threshold, boxes inside the image."""
+    from hms.dataset import load_shelf_layers
+    from hms.paths import profile_dir
+
+    problems: list[str] = []
+    root = profile_dir(profile.name)
+    shelves = [(h, s) for h in houses for _, s in h.shelves()]
+    if len(shelves) > max_shelves:
+        step = len(shelves) / max_shelves
+        shelves = [shelves[int(i * step)] for i in range(max_shelves)]
+    worst = 0.0
+    for h, s in shelves:
+        if not s.render:
+            problems.append(f"{h.id}/{s.id}: not rendered")
+            continue
+        layers, crops = load_shelf_layers(root / s.render["layers"])
+        _, _, index = layers.composite()
+        order = list(layers.objects)
+        for o in s.objects:
+            if o.id not in layers.objects:
+                problems.append(f"{h.id}/{s.id}/{o.id}: no layer")
+                continue
+            k = order.index(o.id)
+            alone = layers.objects[o.id].pixels
+            vis = float((index == k).sum()) / alone if alone else 0.0
+            worst = max(worst, abs(vis - (o.visibility or 0.0)))
+            if abs(vis - (o.visibility or 0.0)) > 1e-6:
+                problems.append(f"{h.id}/{s.id}/{o.id}: stored visibility {o.visibility} != {vis:.6f} from the masks")
+            if o.detected != (vis >= profile.detector.min_visible):
+                problems.append(f"{h.id}/{s.id}/{o.id}: detected={o.detected} disagrees with visibility {vis:.3f}")
+            if o.detected and (o.id not in crops):
+                problems.append(f"{h.id}/{s.id}/{o.id}: detected but no crop")
+            if o.bbox is not None and not all(0.0 <= v <= 1.0 for v in o.bbox):
+                problems.append(f"{h.id}/{s.id}/{o.id}: bbox {o.bbox} outside the image")
+    return problems, {"shelves_checked": len(shelves), "worst_visibility_error": worst}
+
+
+def check_split(houses_by_split: dict[str, list[House]], held_out: set[str], min_visible: float) -> tuple[list[str], dict]:
+    """Held-out models are never training targets; every target starts hidden; every test house
+    names a hidden held-out target."""
+    problems: list[str] = []
+    per_train = []
+    for split, houses in houses_by_split.items():
+        for h in houses:
+            objs = {o.id: o for o in h.objects()}
+            cands = h.candidate_targets or []
+            for c in cands + ([h.target] if h.target else []):
+                o = objs.get(c)
+                if o is None:
+                    problems.append(f"{h.id}: target {c} is not in the house")
+                elif o.visibility is None or o.visibility >= min_visible:
+                    problems.append(f"{h.id}: target {c} is not hidden at the start (visibility {o.visibility})")
+            if split == "train":
+                per_train.append(len(cands))
+                bad = [c for c in cands if c in objs and objs[c].model_id in held_out]
+                if bad:
+                    problems.append(f"{h.id}: held-out objects {bad} offered as training targets")
+                if h.target is not None:
+                    problems.append(f"{h.id}: a training house must not name a test target")
+            else:
+                if h.target is None:
+                    problems.append(f"{h.id}: test house without a hidden held-out target")
+                elif objs[h.target].model_id not in held_out:
+                    problems.append(f"{h.id}: test target {h.target} is not a held-out model")
+    summary = {
+        "held_out_models": len(held_out),
+        "train_candidates_per_graph": {
+            "min": int(min(per_train)) if per_train else 0,
+            "mean": round(float(np.mean(per_train)), 2) if per_train else 0.0,
+            "max": int(max(per_train)) if per_train else 0,
+        },
+        "test_graphs_with_target": sum(1 for h in houses_by_split.get("test", []) if h.target),
+    }
+    return problems, summary

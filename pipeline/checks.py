@@ -57,3 +57,30 @@ def placements_verified(hms: HMSProfile) -> AssetCheckResult:
         problems += p1 + p2
         summary[split] = {**s1, **s2}
     return _result(problems, summary)
+
+
+@asset_check(asset="renders", description="Stored visibilities equal visible pixels in the layer composite / pixels "
+             "alone; detected iff visibility >= min_visible; every detection has a crop; boxes inside the image.")
+def visibility_consistent(hms: HMSProfile) -> AssetCheckResult:
+    from hms.verify import check_renders
+
+    profile = hms.load()
+    problems, summary = [], {}
+    for split in SPLITS:
+        p, s = check_renders(load_houses(profile, "renders", split), profile)
+        problems += p
+        summary[split] = s
+    return _result(problems, summary)
+
+
+@asset_check(asset="dataset_split", description="Held-out objects are never training targets; every target is "
+             "hidden at the start; every test graph names a hidden held-out target.")
+def split_rules(hms: HMSProfile) -> AssetCheckResult:
+    from hms.generation import load_dataset
+    from hms.split import held_out_set
+    from hms.verify import check_split
+
+    profile = hms.load()
+    held = held_out_set(load_library(profile), profile)
+    houses = {split: load_dataset(profile, split) for split in SPLITS}
+    return _result(*check_split(houses, held, profile.detector.min_visible))

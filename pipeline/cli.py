@@ -57,7 +57,8 @@ def cmd_run(args) -> int:
     for e in result.all_events:
         if e.event_type_value == "ASSET_MATERIALIZATION":
             m = e.event_specific_data.materialization
-            brief = {k: v.value for k, v in m.metadata.items() if isinstance(v.value, (int, float, str)) and k != "path"}
+            brief = {k: v.value for k, v in m.metadata.items()
+                     if isinstance(v.value, (int, float)) or (isinstance(v.value, str) and len(v.value) < 60 and k != "path")}
             print(f"materialised {m.asset_key.to_user_string()}: " + ", ".join(f"{k}={v}" for k, v in brief.items()),
                   file=sys.stderr)
     for ev in checks:

@@ -1,17 +1,24 @@
 """The one Dagster entry point: ``dagster dev`` (via pyproject's [tool.dagster]) and ``hms run`` load ``defs``.
 
-Stages, in order: objects -> layouts -> physics. The profile comes from the ``hms`` resource
+Stages, in order: objects -> layouts -> physics -> renders -> dataset. The profile comes from the ``hms`` resource
 (default: ``$HMS_PROFILE`` or ``quick``); outputs go under ``runs/<profile>/``.
 """
 
 from dagster import Definitions
 
+from pipeline.assets.dataset import dataset_split, renders
 from pipeline.assets.generation import object_placements, storage_layouts
 from pipeline.assets.objects import object_library
-from pipeline.checks import layouts_valid, library_complete, placements_verified
+from pipeline.checks import (
+    layouts_valid,
+    library_complete,
+    placements_verified,
+    split_rules,
+    visibility_consistent,
+)
 from pipeline.resources import HMSProfile
 
-ALL_ASSETS = [object_library, storage_layouts, object_placements]
-ALL_CHECKS = [library_complete, layouts_valid, placements_verified]
+ALL_ASSETS = [object_library, storage_layouts, object_placements, renders, dataset_split]
+ALL_CHECKS = [library_complete, layouts_valid, placements_verified, visibility_consistent, split_rules]
 
 defs = Definitions(assets=ALL_ASSETS, asset_checks=ALL_CHECKS, resources={"hms": HMSProfile()})

@@ -1,0 +1,214 @@
+"""Rendering shelves with pybullet's CPU TinyRenderer, as per-object depth layers.
+
+Every object is rendered alone (RGB + depth), and the empty shelf bay once. The image of any
+subset of objects is then the per-pixel depth composite of those layers: the view after the
+agent removed some objects, visibilities, detections and crops all come without re-rendering.
+This is exact for TinyRenderer without shadows (no anti-aliasing, lighting per surface); the
+test suite holds composites against real renders of the same subsets.
+
+The camera stands in front of the shelf's open side (-y in the shelf frame), a little above its
+middle, and frames the opening (interior plus the carcass around it) tightly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hms.containers import ContainerModel, ShelfGeometry, bay_parts, build_shelf_bay
+from hms.objects.library import ObjectLibrary
+
+NEAR, FAR = 0.05, 6.0
+BACKGROUND_Z = 0.9999  # z-buffer values at or above this are background
+LIGHT_DIRECTION = (0.4, -1.0, 1.6)  # from the camera's side, above: fixed for every render
+
+
+@dataclass(frozen=True)
+class Camera:
+    width: int
+    height: int
+    fov: float  # vertical field of view, degrees
+    eye: tuple[float, float, float]
+    target: tuple[float, float, float]
+
+    @property
+    def view(self) -> list[float]:
+        import pybullet as p
+
+        return p.computeViewMatrix(self.eye, self.target, (0, 0, 1))
+
+    @property
+    def projection(self) -> list[float]:
+        import pybullet as p
+
+        return p.computeProjectionMatrixFOV(self.fov, self.width / self.height, NEAR, FAR)
+
+
+def shelf_camera(geom: ShelfGeometry, width: int, height: int, fov: float, margin: float = 1.04) -> Camera:
+    """A camera framing the shelf opening (interior plus carcass) from the front."""
+    t = geom.thickness
+    open_w, open_h = geom.width + 2 * t, geom.clearance + 2 * t
+    vfov = math.radians(fov)
+    hfov = 2 * math.atan(math.tan(vfov / 2) * width / height)
+    dist = margin * max((open_h / 2) / math.tan(vfov / 2), (open_w / 2) / math.tan(hfov / 2))
+    front = -geom.depth / 2
+    zc = geom.clearance / 2
+    # a little above the middle, looking slightly down through the centre of the opening
+    eye = np.array([0.0, front - dist, zc + 0.15 * geom.clearance])
+    centre = np.array([0.0, front, zc])
+    target = eye + (centre - eye) * (1.0 + geom.depth / 2 / dist)
+    return Camera(width, height, fov, tuple(float(v) for v in eye), tuple(float(v) for v in target))
+
+
+def linear_depth(zbuf: np.ndarray) -> np.ndarray:
+    """TinyRenderer's z-buffer (0..1) -> distance along the view axis in metres."""
+    return FAR * NEAR / (FAR - (FAR - NEAR) * zbuf)
+
+
+@dataclass
+class ObjectLayer:
+    """One object rendered alone, cut to the window of its pixels."""
+
+    y0: int
+    x0: int
+    rgb: np.ndarray  # (h, w, 3) uint8
+    depth: np.ndarray  # (h, w) float32, metres; inf where the object is not
+
+    @property
+    def mask(self) -> np.ndarray:
+        return np.isfinite(self.depth)
+
+    @property
+    def pixels(self) -> int:
+        return int(self.mask.sum())
+
+
+@dataclass
+class ShelfLayers:
+    """The empty shelf and every object alone: everything needed to composite any subset."""
+
+    camera: Camera
+    bay_rgb: np.ndarray  # (H, W, 3) uint8
+    bay_depth: np.ndarray  # (H, W) float32, metres
+    objects: dict[str, ObjectLayer] = field(default_factory=dict)  # object id -> layer (ordered)
+
+    def composite(self, present=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """RGB, depth and object-index image (-1 = shelf or background) of the present objects."""
+        ids = list(self.objects) if present is None else [i for i in self.objects if i in set(present)]
+        rgb, depth = self.bay_rgb.copy(), self.bay_depth.copy()
+        index = np.full(depth.shape, -1, dtype=np.int32)
+        order = list(self.objects)
+        for oid in ids:
+            L = self.objects[oid]
+            h, w = L.depth.shape
+            sl = (slice(L.y0, L.y0 + h), slice(L.x0, L.x0 + w))
+            closer = L.depth < depth[sl]
+            depth[sl][closer] = L.depth[closer]
+            rgb[sl][closer] = L.rgb[closer]
+            index[sl][closer] = order.index(oid)
+        return rgb, depth, index
+
+    def front_of(self, target: str) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """For each pixel of ``target`` alone: which other objects are in front of it there, and
+        where the shelf itself (the carcass) hides it. Arrays are over the target's pixels."""
+        T = self.objects[target]
+        ys, xs = np.nonzero(T.mask)
+        gy, gx = ys + T.y0, xs + T.x0
+        tdepth = T.depth[ys, xs]
+        bay = self.bay_depth[gy, gx] < tdepth
+        fronts = {}
+        for oid, L in self.objects.items():
+            if oid == target:
+                continue
+            h, w = L.depth.shape
+            ly, lx = gy - L.y0, gx - L.x0
+            inside = (ly >= 0) & (ly < h) & (lx >= 0) & (lx < w)
+            if not inside.any():
+                continue
+            d = np.full(len(gy), np.inf, dtype=np.float32)
+            d[inside] = L.depth[ly[inside], lx[inside]]
+            front = d < tdepth
+            if front.any():
+                fronts[oid] = front
+        return fronts, bay
+
+
+class ShelfRenderer:
+    """A pybullet DIRECT client that renders shelves; reuse one per process."""
+
+    def __init__(self, shadows: bool = False) -> None:
+        from hms.physics import bullet_client
+
+        self.p, self.client = bullet_client()
+        self.shadows = shadows
+
+    def close(self) -> None:
+        if self.client._client >= 0:
+            self.p.disconnect(physicsClientId=self.client._client)
+            self.client._client = -1
+
+    def _shoot(self, cam: Camera, segmentation: bool = False):
+        flags = 0 if segmentation else self.p.ER_NO_SEGMENTATION_MASK
+        w, h, rgb, zbuf, seg = self.client.getCameraImage(
+            cam.width, cam.height, cam.view, cam.projection, shadow=int(self.shadows),
+            lightDirection=LIGHT_DIRECTION, renderer=self.p.ER_TINY_RENDERER, flags=flags,
+        )
+        rgb = np.asarray(rgb, dtype=np.uint8).reshape(h, w, 4)[..., :3]
+        zbuf = np.asarray(zbuf, dtype=np.float32).reshape(h, w)
+        seg = np.asarray(seg, dtype=np.int32).reshape(h, w) if segmentation else None
+        return rgb, zbuf, seg
+
+    def _add_object(self, library: ObjectLibrary, model_id: str, scale: float, position, orientation) -> int:
+        m = library.get(model_id)
+        vis = self.client.createVisualShape(self.p.GEOM_MESH, fileName=str(library.path(m.visual_mesh)), meshScale=[scale] * 3)
+        return self.client.createMultiBody(0, -1, vis, basePosition=list(position), baseOrientation=list(orientation))
+
+    def render_layers(self, geom: ShelfGeometry, colours: ContainerModel | None, objects, library: ObjectLibrary,
+                      cam: Camera) -> ShelfLayers:
+        """``objects``: (id, model_id, scale, position, orientation) in the shelf frame."""
+        c = self.client
+        c.resetSimulation()
+        # objects first, each alone (the others parked out of view); then the bay alone.
+        # (Bodies are parked, never removed: TinyRenderer keeps drawing removed bodies' visuals.)
+        far = [0.0, 0.0, -50.0]
+        bodies = [(oid, self._add_object(library, mid, s, pos, orn), pos, orn) for oid, mid, s, pos, orn in objects]
+        for _, b, _, _ in bodies:
+            c.resetBasePositionAndOrientation(b, far, [0, 0, 0, 1])
+        alone = {}
+        for oid, b, pos, orn in bodies:
+            c.resetBasePositionAndOrientation(b, list(pos), list(orn))
+            alone[oid] = self._shoot(cam)[:2]
+            c.resetBasePositionAndOrientation(b, far, [0, 0, 0, 1])
+        build_shelf_bay(self.p, geom, colours, client=c._client, visual=True)
+        bay_rgb, bay_z, _ = self._shoot(cam)
+        layers = ShelfLayers(cam, bay_rgb, linear_depth(bay_z).astype(np.float32))
+        for oid, (rgb, zbuf) in alone.items():
+            mask = zbuf < BACKGROUND_Z  # the cleared z-buffer reads 0.99999994, not 1
+            if not mask.any():  # outside the view (should not happen for objects on the shelf)
+                layers.objects[oid] = ObjectLayer(0, 0, np.zeros((0, 0, 3), np.uint8), np.zeros((0, 0), np.float32))
+                continue
+            ys, xs = np.nonzero(mask)
+            y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+            depth = np.where(mask, linear_depth(zbuf), np.inf).astype(np.float32)[y0:y1, x0:x1]
+            layers.objects[oid] = ObjectLayer(int(y0), int(x0), rgb[y0:y1, x0:x1].copy(), depth)
+        return layers
+
+    def render_scene(self, geom: ShelfGeometry, colours: ContainerModel | None, objects, library: ObjectLibrary,
+                     cam: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A real render of the shelf with the given objects: RGB, depth (m), object index (-1 = none)."""
+        c = self.client
+        c.resetSimulation()
+        build_shelf_bay(self.p, geom, colours, client=c._client, visual=True)
+        ids = {}
+        for k, (oid, mid, s, pos, orn) in enumerate(objects):
+            ids[self._add_object(library, mid, s, pos, orn)] = k
+        rgb, zbuf, seg = self._shoot(cam, segmentation=True)
+        index = np.full(seg.shape, -1, dtype=np.int32)
+        for b, k in ids.items():
+            index[seg == b] = k
+        return rgb, linear_depth(zbuf).astype(np.float32), index
+
+
+__all__ = ["Camera", "ObjectLayer", "ShelfLayers", "ShelfRenderer", "bay_parts", "linear_depth", "shelf_camera"]

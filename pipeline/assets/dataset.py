@@ -1,0 +1,73 @@
+"""Stages ``renders`` and ``dataset``: what the camera and detector see, and the train/test split."""
+
+import base64
+
+from dagster import AssetExecutionContext, MaterializeResult, MetadataValue, asset
+
+from hms.generation import build_renders, build_split, load_dataset, stage_dir
+from hms.paths import profile_dir
+from pipeline.progress import log_progress
+from pipeline.resources import HMSProfile
+
+
+def _png_markdown(path, caption: str) -> MetadataValue:
+    b64 = base64.b64encode(path.read_bytes()).decode()
+    return MetadataValue.md(f"**{caption}**\n\n![{caption}](data:image/png;base64,{b64})")
+
+
+@asset(
+    group_name="renders",
+    deps=["object_placements"],
+    description="Every shelf rendered with TinyRenderer as per-object depth layers plus the empty shelf; "
+    "visibility, simulated detections (>= 70% visible), occluders, minimal removals and start crops.",
+)
+def renders(context: AssetExecutionContext, hms: HMSProfile) -> MaterializeResult:
+    profile = hms.load()
+    result = build_renders(profile, progress=log_progress(context, "renders"))
+    s = result.stats
+    shelves, objects = max(1, s.get("shelves", 0)), max(1, s.get("objects", 0))
+    meta = {
+        "profile": profile.name,
+        "shards_run": len(result.ran),
+        "shards_reused": len(result.reused),
+        "seconds": round(result.seconds, 2),
+        "shelves": int(s.get("shelves", 0)),
+        "objects": int(s.get("objects", 0)),
+        "detected_share": round(s.get("detected", 0) / objects, 4),
+        "hidden_share": round(s.get("hidden", 0) / objects, 4),
+        "unreachable_objects": int(s.get("unreachable", 0)),
+        "render_ms_per_shelf": round(1000 * s.get("render_seconds", 0) / shelves, 1),
+        "kb_per_shelf": round(s.get("bytes", 0) / shelves / 1024, 1),
+        "path": MetadataValue.path(str(stage_dir(profile, "renders", "train").parent)),
+    }
+    previews = sorted((stage_dir(profile, "renders", "train")).glob("*/s*.png"))
+    if previews:
+        meta["preview"] = _png_markdown(previews[0], f"{previews[0].parent.name}/{previews[0].stem}: detections boxed")
+    return MaterializeResult(metadata=meta)
+
+
+@asset(
+    group_name="dataset",
+    deps=["renders"],
+    description="The train/test split: one held-out model per category (a target only in test), candidate "
+    "targets per training graph (hidden, not held out), one hidden held-out target per test graph.",
+)
+def dataset_split(context: AssetExecutionContext, hms: HMSProfile) -> MaterializeResult:
+    profile = hms.load()
+    result = build_split(profile, progress=log_progress(context, "dataset_split"))
+    s = result.stats
+    train = load_dataset(profile, "train")
+    cands = [len(h.candidate_targets or []) for h in train]
+    meta = {
+        "profile": profile.name,
+        "shards_run": len(result.ran),
+        "shards_reused": len(result.reused),
+        "train_graphs": len(train),
+        "test_graphs": int(s.get("houses", 0)) - len(train),
+        "train_candidate_targets_per_graph": MetadataValue.json(
+            {"min": min(cands, default=0), "mean": round(sum(cands) / max(1, len(cands)), 2), "max": max(cands, default=0)}
+        ),
+        "test_graphs_without_target": int(s.get("without_target", 0)),
+        "index": MetadataValue.path(str(profile_dir(profile.name) / "dataset" / "index.json")),
+    }
+    return MaterializeResult(metadata=meta)
