@@ -5,6 +5,7 @@
     hms dev                                       the Dagster UI on http://127.0.0.1:3000
     hms profiles                                  list and validate the run profiles
     hms objects --profile ci [--json]             list the object library
+    hms show-shelf --profile ci --house test_00000    a PNG of a shelf with detections and the target
 
 Runs go through the Dagster instance of the repository's ``dagster.yaml`` (storage under
 ``runs/dagster``), so they show up in ``hms dev``.
@@ -135,6 +136,44 @@ def cmd_objects(args) -> int:
     return 0
 
 
+def cmd_show_shelf(args) -> int:
+    from hms.dataset import draw_detections, load_shelf_layers, shelf_view
+    from hms.generation import load_dataset
+    from hms.paths import profile_dir
+
+    profile = load_profile(args.profile)
+    split = "test" if args.house.startswith("test") else "train"
+    houses = {h.id: h for h in load_dataset(profile, split)}
+    if args.house not in houses:
+        raise ConfigError(f"no house {args.house!r} in the {split} split of profile {profile.name} "
+                          f"(have {', '.join(sorted(houses)[:5])}, ...)")
+    house = houses[args.house]
+    target = house.target or (house.candidate_targets[0] if house.candidate_targets else None)
+    shelves = {s.id: (c, s) for c, s in house.shelves()}
+    if args.shelf:
+        if args.shelf not in shelves:
+            raise ConfigError(f"house {house.id} has no shelf {args.shelf!r} (has {', '.join(shelves)})")
+        c, shelf = shelves[args.shelf]
+    else:
+        c, shelf = next(((c, s) for c, s in shelves.values() if any(o.id == target for o in s.objects)),
+                        next(iter(shelves.values())))
+    layers, _ = load_shelf_layers(profile_dir(profile.name) / shelf.render["layers"])
+    removed = frozenset(x for x in (args.remove or "").split(",") if x)
+    unknown = removed - set(layers.objects)
+    if unknown:
+        raise ConfigError(f"--remove: shelf {shelf.id} has no object(s) {sorted(unknown)}")
+    view = shelf_view(profile, layers)
+    labels = {o.id: o.class_label for o in shelf.objects}
+    shown = target if any(o.id == target for o in shelf.objects) else None
+    img = draw_detections(layers, view, labels, removed=removed, target=shown, scale=args.scale)
+    out = Path(args.out or f"{house.id}_{shelf.id}.png")
+    img.save(out)
+    print(f"{out}: {house.id} {c.label} ({c.prior}, {c.variant}) {shelf.slot}, {len(shelf.objects)} objects, "
+          f"{len(view.detected(removed))} detected" + (f", target {shown} ({next(o.description for o in shelf.objects if o.id == shown)})"
+                                                       if shown else ""))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="hms", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -161,6 +200,14 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--profile", default="quick")
     o.add_argument("--json", action="store_true", help="print a JSON list (keys id, category, description, source, status, ...)")
     o.set_defaults(fn=cmd_objects)
+    sh = sub.add_parser("show-shelf", help="write a PNG of a shelf as the agent sees it (detections boxed, target marked)")
+    sh.add_argument("--profile", default="quick")
+    sh.add_argument("--house", required=True, help="house id, e.g. test_00000 (see runs/<profile>/dataset/index.json)")
+    sh.add_argument("--shelf", default=None, help="shelf id (default: the shelf holding the target)")
+    sh.add_argument("--remove", default=None, help="comma-separated object ids to remove first, e.g. o3,o7")
+    sh.add_argument("--scale", type=int, default=2, help="upscaling of the image")
+    sh.add_argument("--out", default=None, help="output PNG (default <house>_<shelf>.png)")
+    sh.set_defaults(fn=cmd_show_shelf)
     return ap
 
 

@@ -19,7 +19,8 @@ def test_ci_run_materialises_everything_and_checks_pass(ci_run):
     keys = {m.asset_key.to_user_string() for m in ci_run.asset_materializations_for_node("object_library")}
     assert keys == {"object_library"}
     evaluations = [e.event_specific_data for e in ci_run.all_events if e.event_type_value == "ASSET_CHECK_EVALUATION"]
-    assert {ev.asset_check_key.name for ev in evaluations} == {"library_complete", "layouts_valid", "placements_verified"}
+    assert {ev.asset_check_key.name for ev in evaluations} == {
+        "library_complete", "layouts_valid", "placements_verified", "visibility_consistent", "split_rules"}
     assert all(ev.passed for ev in evaluations), [(ev.asset_check_key.name, ev.metadata) for ev in evaluations]
 
 

@@ -1,0 +1,128 @@
+"""Rendering as depth layers, against real TinyRenderer renders; detector, occluders, crops."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hms.containers import load_container_models
+from hms.dataset import container_model, render_shelf, shelf_objects, shelf_view
+from hms.generation import load_houses
+from hms.observe import ShelfView, square_crop
+from hms.paths import assets_dir
+from hms.placement import shelf_geometry
+from hms.render import ShelfRenderer, shelf_camera
+from hms.scene_graph import Pose
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    r = ShelfRenderer()
+    yield r
+    r.close()
+
+
+def _agreement(layers, renderer, profile, container, shelf, library, keep):
+    """Composite of ``keep`` vs a real render of the shelf holding only ``keep``."""
+    rgb_c, _, idx_c = layers.composite(keep)
+    objs = [o for o in shelf_objects(shelf) if o[0] in keep]
+    rgb_r, _, idx_r = renderer.render_scene(
+        shelf_geometry(shelf), container_model(profile, container), objs, library, layers.camera
+    )
+    order = list(layers.objects)
+    to_real = np.array([keep.index(order[i]) if order[i] in keep else -2 for i in range(len(order))] + [-1])
+    ids_match = float((to_real[idx_c] == idx_r).mean())
+    rgb_diff = float(np.abs(rgb_c.astype(int) - rgb_r.astype(int)).mean())
+    return ids_match, rgb_diff
+
+
+def test_composite_equals_real_render_also_after_removals(ci_run, ci_profile, ci_library, renderer):
+    """Agreement stated: every pixel's object id matches and the mean RGB difference is 0.0."""
+    houses = load_houses(ci_profile, "placements", "train")
+    checked = 0
+    for c, s in list(houses[0].shelves())[:4]:
+        layers = render_shelf(renderer, ci_profile, c, s, ci_library)
+        ids = list(layers.objects)
+        rng = np.random.default_rng(checked)
+        for keep in (ids, ids[::2], [i for i in ids if rng.random() < 0.5], ids[:1]):
+            ids_match, rgb_diff = _agreement(layers, renderer, ci_profile, c, s, ci_library, list(keep))
+            assert ids_match == 1.0 and rgb_diff == 0.0, (s.id, keep, ids_match, rgb_diff)
+            checked += 1
+    assert checked == 16
+
+
+def test_shadows_break_exactness(ci_run, ci_profile, ci_library):
+    """Why renders have no shadows: with them a composite is no longer the real image."""
+    shadowed = ShelfRenderer(shadows=True)
+    try:
+        c, s = next(load_houses(ci_profile, "placements", "train")[0].shelves())
+        layers = render_shelf(shadowed, ci_profile, c, s, ci_library)
+        ids_match, rgb_diff = _agreement(layers, shadowed, ci_profile, c, s, ci_library, list(layers.objects))
+    finally:
+        shadowed.close()
+    assert rgb_diff > 0.0
+
+
+def _two_object_shelf(ci_profile, ci_library, renderer):
+    """A small can at the back, a large box right in front of it."""
+    geom = load_container_models(assets_dir() / ci_profile.generation.containers)["cabinet"][0].shelf("middle_shelf")
+    big = max(ci_library.by_category()["snacks"], key=lambda m: m.extents[0] * m.extents[2])
+    small = min(ci_library.by_category()["canned_food"], key=lambda m: m.extents[0] * m.extents[2])
+    up = (0.0, 0.0, 0.0, 1.0)
+    objs = [  # the can peeks out beside the box: about a quarter of it shows
+        ("can", small.id, 1.0, (0.5 * big.extents[0], 0.08, small.extents[2] / 2 + 0.001), up),
+        ("box", big.id, 1.0, (0.0, -0.08, big.extents[2] / 2 + 0.001), up),
+    ]
+    cam = shelf_camera(geom, 160, 120, 53)
+    return renderer.render_layers(geom, None, objs, ci_library, cam)
+
+
+def test_detector_threshold_occluders_and_removals(ci_profile, ci_library, renderer):
+    layers = _two_object_shelf(ci_profile, ci_library, renderer)
+    view = ShelfView(layers, min_visible=0.7, occluder_min_fraction=0.02)
+    assert view.visibility("box") == 1.0
+    assert view.visibility("can") < 0.7
+    assert view.detected() == ["box"]
+    assert view.occluders("can") == ["box"] and view.occluders("box") == []
+    assert view.minimal_removals("can") == ["box"] and view.minimal_removals("box") == []
+    assert "can" in view.detected(frozenset({"box"}))
+    # the visibility is the share of its own pixels that the composite shows
+    _, _, index = layers.composite()
+    assert view.visibility("can") == pytest.approx((index == 0).sum() / layers.objects["can"].pixels)
+    # the threshold is configurable
+    assert set(ShelfView(layers, 0.0, 0.02).detected()) == {"box", "can"}
+    # the occluder threshold is configurable: above the share the box hides, it no longer counts
+    hidden_share = 1.0 - view.visibility("can")
+    assert 0.3 < hidden_share < 1.0
+    assert ShelfView(layers, 0.7, hidden_share - 0.01).occluders("can") == ["box"]
+    assert ShelfView(layers, 0.7, hidden_share + 0.01).occluders("can") == []
+
+
+def test_bbox_and_crops(ci_profile, ci_library, renderer):
+    layers = _two_object_shelf(ci_profile, ci_library, renderer)
+    view = ShelfView(layers, 0.7, 0.02)
+    cx, cy, w, h = view.visible_bbox("box")
+    assert 0 < w <= 1 and 0 < h <= 1 and 0 <= cx - w / 2 and cx + w / 2 <= 1
+    rgb, _, _ = layers.composite()
+    crop = square_crop(rgb, (cx, cy, w, h), 64, 1.2)
+    assert crop.shape == (64, 64, 3) and crop.dtype == np.uint8
+    corner = square_crop(rgb, (0.0, 0.0, 0.2, 0.2), 32)  # at the image corner: padded with black
+    assert corner.shape == (32, 32, 3) and (corner[:8, :8] == 0).all()
+
+
+def test_render_check_data_on_disk(ci_run, ci_profile):
+    from hms.dataset import load_shelf_layers
+    from hms.paths import profile_dir
+
+    h = load_houses(ci_profile, "renders", "test")[0]
+    for _, s in h.shelves():
+        layers, crops = load_shelf_layers(profile_dir(ci_profile.name) / s.render["layers"])
+        assert set(layers.objects) == {o.id for o in s.objects}
+        assert set(crops) == {o.id for o in s.objects if o.detected}
+        for crop in crops.values():
+            assert crop.shape == (ci_profile.render.crop_size, ci_profile.render.crop_size, 3)
+        assert (profile_dir(ci_profile.name) / s.render["preview"]).exists()
+        for o in s.objects:
+            assert o.detected == (o.visibility >= ci_profile.detector.min_visible)
+            if not o.detected:
+                assert o.occluders, o.id  # something (or only the carcass) hides it

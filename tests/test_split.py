@@ -1,0 +1,109 @@
+"""The train/test split: held-out targets, hidden targets, planting, determinism of renders."""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+
+from hms.generation import build_renders, build_split, load_dataset, load_houses, shard_path, stage_dir
+from hms.split import held_out_models, held_out_set
+from hms.verify import check_split
+
+
+def test_one_model_per_category_is_held_out(ci_library, ci_profile):
+    held = held_out_models(ci_library, ci_profile)
+    assert set(held) == set(ci_library.by_category())
+    assert all(len(v) == 1 for v in held.values())
+    assert held == held_out_models(ci_library, ci_profile)  # seeded
+
+
+def test_split_rules_hold(ci_run, ci_profile, ci_library):
+    held = held_out_set(ci_library, ci_profile)
+    train, test = load_dataset(ci_profile, "train"), load_dataset(ci_profile, "test")
+    problems, summary = check_split({"train": train, "test": test}, held, ci_profile.detector.min_visible)
+    assert problems == []
+    assert summary["test_graphs_with_target"] == len(test) == 2
+    for h in train:
+        assert h.target is None and h.candidate_targets
+        objs = {o.id: o for o in h.objects()}
+        assert all(objs[c].model_id not in held and objs[c].visibility < 0.7 for c in h.candidate_targets)
+    for h in test:
+        t = next(o for o in h.objects() if o.id == h.target)
+        assert t.model_id in held and t.visibility < 0.7 and t.removals is not None
+
+
+def test_check_split_catches_violations(ci_run, ci_profile, ci_library):
+    held = held_out_set(ci_library, ci_profile)
+    train = load_dataset(ci_profile, "train")
+    h = train[0]
+    held_obj = next((o for o in h.objects() if o.model_id in held), None)
+    visible = next(o for o in h.objects() if o.visibility >= 0.7)
+    h.candidate_targets = list(h.candidate_targets) + [visible.id] + ([held_obj.id] if held_obj else [])
+    problems, _ = check_split({"train": [h]}, held, 0.7)
+    assert any("not hidden at the start" in p for p in problems)
+    test = load_dataset(ci_profile, "test")
+    test[0].target = None
+    problems, _ = check_split({"test": test[:1]}, held, 0.7)
+    assert any("without a hidden held-out target" in p for p in problems)
+
+
+def test_planting_hides_a_held_out_object(ci_run, ci_profile, ci_library):
+    """A test house whose held-out objects are all visible gets one planted behind another."""
+    from hms.generation import _renderer
+    from hms.physics import ShelfWorld
+    from hms.planting import ensure_hidden_held_out, hidden_held_out
+
+    held = held_out_set(ci_library, ci_profile)
+    house = load_houses(ci_profile, "renders", "test")[0]
+    # take away everything that hides a held-out object: now every held-out object is visible
+    for _, s in house.shelves():
+        hiding = {oc for o in s.objects if o.model_id in held for oc in (o.occluders or [])}
+        s.objects = [o for o in s.objects if o.id not in hiding or o.model_id in held]
+    renderer = _renderer(ci_profile)
+    if hidden_held_out(house, ci_library, ci_profile, renderer, held):  # hidden by held-out ones: drop those too
+        for _, s in house.shelves():
+            s.objects = [o for o in s.objects if o.model_id in held or not o.occluders]
+    assert not hidden_held_out(house, ci_library, ci_profile, renderer, held)
+    world = ShelfWorld()
+    try:
+        stats = ensure_hidden_held_out(house, ci_library, ci_profile, world, renderer)
+    finally:
+        world.close()
+    assert stats["planted"] == 1 and stats["plant_attempts"] >= 1
+    assert hidden_held_out(house, ci_library, ci_profile, renderer, held)
+    planted = [s for _, s in house.shelves() if s.settle and s.settle.get("planted")]
+    assert planted and planted[0].settle["verified"]
+
+
+def test_renders_and_split_are_byte_identical_when_regenerated(ci_run, ci_profile):
+    def digest(folder):
+        return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+                for p in sorted(folder.rglob("*")) if p.is_file() and not p.name.endswith(".stats.json")}
+
+    renders = stage_dir(ci_profile, "renders", "test")
+    dataset = stage_dir(ci_profile, "dataset", "test")
+    before_r, before_d = digest(renders), digest(dataset)
+    shard_path(ci_profile, "renders", "test", 0).unlink()
+    for p in renders.rglob("*.npz"):
+        p.unlink()
+    shard_path(ci_profile, "dataset", "test", 0).unlink()
+    assert build_renders(ci_profile).ran == ["renders/test/00000"]
+    assert build_split(ci_profile).ran == ["dataset/test/00000"]
+    assert digest(renders) == before_r and digest(dataset) == before_d
+
+
+def test_npz_writer_is_reproducible(tmp_path):
+    from hms.npz import load_npz, save_npz
+
+    arrays = {"a": np.arange(10, dtype=np.float32), "b": np.array(["x", "yz"], dtype="<U4")}
+    save_npz(tmp_path / "1.npz", arrays)
+    save_npz(tmp_path / "2.npz", arrays)
+    assert (tmp_path / "1.npz").read_bytes() == (tmp_path / "2.npz").read_bytes()
+    back = load_npz(tmp_path / "1.npz")
+    assert (back["a"] == arrays["a"]).all() and list(back["b"]) == ["x", "yz"]
+    (tmp_path / "1.npz").write_bytes(b"not a zip")
+    import pytest
+
+    with pytest.raises(ValueError, match="corrupt"):
+        load_npz(tmp_path / "1.npz")
