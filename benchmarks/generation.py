@@ -1,7 +1,8 @@
-"""Benchmark: settled 15-object shelves per second, our method against the slow reference.
+"""Benchmarks of the generation stages, each against its slow reference in the same process.
 
-    python benchmarks/generation.py [--shelves 30] [--profile ci]
+    python benchmarks/generation.py [--only settle|render] [--shelves 30] [--profile ci]
 
+Settling: settled 15-object shelves per second.
 Both methods get the same shelves (same models, stable poses and footprints), in the same
 process, interleaved shelf by shelf so that machine load affects both alike:
 
@@ -10,7 +11,17 @@ process, interleaved shelf by shelf so that machine load affects both alike:
 - reference: drop the objects one at a time from 10 cm above the board and wait until each is
   at rest before the next (then verify the same way, without the drift test).
 
-Prints a Markdown table for docs/BENCHMARKS.md.
+Rendering: observed shelves per second, where observing a shelf means what a search episode
+needs: detections (visibility of every object, boxes) and crops of the detected objects at the
+start and after each removal, removing the front-most detected object each time until the shelf
+is empty. Same settled 15-object shelves for both:
+
+- ours: render every object alone and the empty shelf once, then composite each state from the
+  depth layers (visibility, detections and crops from the composite);
+- reference: render every object alone once (for the pixel counts visibility needs), then
+  re-render the scene with TinyRenderer after each removal.
+
+Prints Markdown tables for docs/BENCHMARKS.md.
 """
 
 from __future__ import annotations
@@ -55,16 +66,12 @@ def copy(pls):
     return [Placement(p.key, p.model, p.scale, p.side, p.rotation.copy(), p.position.copy(), p.slot, p.height) for p in pls]
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--shelves", type=int, default=30)
-    ap.add_argument("--profile", default="ci", help="profile whose object library is used (built if missing)")
-    ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args()
+def machine() -> str:
+    return (f"{date.today()}, {platform.node()} ({os.cpu_count()} cores, {platform.processor() or platform.machine()}), "
+            f"python {platform.python_version()}")
 
-    profile = load_profile(args.profile)
-    library = build_library(profile)
-    geom = load_container_models(assets_dir() / profile.generation.containers)["pantry"][1].shelf("middle_shelf")
+
+def bench_settle(args, profile, library, geom) -> None:
     world = ShelfWorld()
     rng = np.random.default_rng(args.seed)
     t_ours = t_ref = 0.0
@@ -86,8 +93,7 @@ def main() -> None:
         steps_ref += steps
     world.close()
     n = args.shelves
-    print(f"# settling benchmark, {date.today()}, {platform.node()} ({os.cpu_count()} cores, {platform.processor() or platform.machine()}), "
-          f"python {platform.python_version()}, profile {profile.name}, {n} shelves x 15 objects, 1 process\n")
+    print(f"# settling benchmark, {machine()}, profile {profile.name}, {n} shelves x 15 objects, 1 process\n")
     print("| method | shelves/s | ms/shelf | sim steps/shelf | objects verified | dropped/failed |")
     print("| --- | ---: | ---: | ---: | ---: | ---: |")
     print(f"| rest-height placement + settle (ours) | {n / t_ours:.1f} | {1000 * t_ours / n:.1f} | {steps_ours / n:.0f} | "
@@ -95,6 +101,97 @@ def main() -> None:
     print(f"| drop one at a time from 10 cm (reference) | {n / t_ref:.2f} | {1000 * t_ref / n:.1f} | {steps_ref / n:.0f} | "
           f"{15 * n - failed_ref}/{15 * n} | {failed_ref} |")
     print(f"\nspeed-up: {t_ref / t_ours:.1f}x; worst penetration after settling (ours): {1000 * max(pen):.2f} mm")
+
+
+def bench_render(args, profile, library, geom) -> None:
+    from hms.observe import ShelfView, square_crop
+    from hms.render import ShelfRenderer, shelf_camera
+
+    r = profile.render
+    det = profile.detector
+    cam = shelf_camera(geom, r.width, r.height, r.fov)
+    world, renderer = ShelfWorld(), ShelfRenderer()
+    rng = np.random.default_rng(args.seed + 1)
+    t_ours = t_ref = 0.0
+    states = crops_ours = crops_ref = 0
+    mismatches = 0
+    for _ in range(args.shelves):
+        settled, _ = settle(world, make_shelf(rng, library, geom, profile), geom, library, profile.physics, lambda pl, t: None)
+        objs = [(pl.key, pl.model.id, pl.scale, tuple(pl.final_position), tuple(pl.final_orientation)) for pl in settled]
+
+        # ours: layers once, then composites
+        t0 = time.perf_counter()
+        layers = renderer.render_layers(geom, None, objs, library, cam)
+        view = ShelfView(layers, det.min_visible, det.occluder_min_fraction)
+        removed: set[str] = set()
+        seq_ours = []
+        while len(removed) < len(objs):
+            rgb, depth, _ = layers.composite([o[0] for o in objs if o[0] not in removed])
+            detected = view.detected(frozenset(removed))
+            for oid in detected:
+                square_crop(rgb, view.visible_bbox(oid, frozenset(removed)), r.crop_size, r.crop_scale)
+                crops_ours += 1
+            states += 1
+            if not detected:
+                break
+            front = min(detected, key=lambda i: float(layers.objects[i].depth.min()))
+            seq_ours.append(front)
+            removed.add(front)
+        t_ours += time.perf_counter() - t0
+
+        # reference: alone renders for pixel counts, then a real render per state
+        t0 = time.perf_counter()
+        alone = {oid: ShelfRenderer.count_alone(renderer, geom, library, cam, o) for oid, o in ((o[0], o) for o in objs)}
+        removed = set()
+        seq_ref = []
+        while len(removed) < len(objs):
+            present = [o for o in objs if o[0] not in removed]
+            rgb, _, index = renderer.render_scene(geom, None, present, library, cam)
+            counts = np.bincount(index[index >= 0].ravel(), minlength=len(present))
+            detected = [o[0] for k, o in enumerate(present) if alone[o[0]] and counts[k] / alone[o[0]] >= det.min_visible]
+            for oid in detected:
+                k = [o[0] for o in present].index(oid)
+                ys, xs = np.nonzero(index == k)
+                H, W = index.shape
+                bb = ((xs.min() + xs.max() + 1) / 2 / W, (ys.min() + ys.max() + 1) / 2 / H,
+                      (xs.max() + 1 - xs.min()) / W, (ys.max() + 1 - ys.min()) / H)
+                square_crop(rgb, bb, r.crop_size, r.crop_scale)
+                crops_ref += 1
+            if not detected:
+                break
+            front = min(detected, key=lambda i: float(layers.objects[i].depth.min()))
+            seq_ref.append(front)
+            removed.add(front)
+        t_ref += time.perf_counter() - t0
+        mismatches += seq_ours != seq_ref
+    world.close()
+    renderer.close()
+    n = args.shelves
+    print(f"# rendering benchmark, {machine()}, profile {profile.name}, {n} settled shelves x 15 objects, "
+          f"{r.width}x{r.height}, {states / n:.1f} states per shelf, 1 process\n")
+    print("| method | shelves/s | ms/shelf | ms/state | crops |")
+    print("| --- | ---: | ---: | ---: | ---: |")
+    print(f"| depth layers + composites (ours) | {n / t_ours:.2f} | {1000 * t_ours / n:.1f} | {1000 * t_ours / states:.2f} | {crops_ours} |")
+    print(f"| re-render after each removal (reference) | {n / t_ref:.2f} | {1000 * t_ref / n:.1f} | {1000 * t_ref / states:.2f} | {crops_ref} |")
+    print(f"\nspeed-up: {t_ref / t_ours:.2f}x; removal sequences that differ between the two: {mismatches}/{n}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--shelves", type=int, default=30)
+    ap.add_argument("--profile", default="ci", help="profile whose object library is used (built if missing)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--only", choices=["settle", "render"], default=None)
+    args = ap.parse_args()
+
+    profile = load_profile(args.profile)
+    library = build_library(profile)
+    geom = load_container_models(assets_dir() / profile.generation.containers)["pantry"][1].shelf("middle_shelf")
+    if args.only in (None, "settle"):
+        bench_settle(args, profile, library, geom)
+        print()
+    if args.only in (None, "render"):
+        bench_render(args, profile, library, geom)
 
 
 if __name__ == "__main__":

@@ -76,6 +76,8 @@ class GenerationConfig(_Strict):
     quarter_turn_prob: Prob = 0.3
     #: categories whose flat objects may be piled on each other when the floor is full
     stackable_categories: tuple[str, ...] = ("board_games", "towels", "plating", "video_games")
+    #: objects per pile at most (2: one on another; taller piles creep when rebuilt from poses)
+    max_pile: Annotated[int, Field(ge=1, le=4)] = 2
 
     @model_validator(mode="after")
     def _ranges(self) -> "GenerationConfig":
@@ -121,8 +123,14 @@ class RenderConfig(_Strict):
     fov: Annotated[float, Field(gt=5.0, lt=120.0)] = 53.0  # vertical, degrees (the authors' 53)
     #: shadows make composites inexact (1-2% of pixels off by up to 20/255); off by default
     shadows: bool = False
+    #: render each object alone only in its own pixel window (3-4x faster per layer); object ids
+    #: stay exact, ~0.01% of pixels differ slightly in colour at texel boundaries. false = full
+    #: frames, composites equal real renders exactly
+    windowed_layers: bool = True
     crop_size: Annotated[int, Field(ge=8, le=512)] = 64
     crop_scale: Annotated[float, Field(ge=1.0, le=4.0)] = 1.2  # crop side / larger bbox side
+    #: stored previews are the render upscaled this much (hms show-shelf draws larger ones)
+    preview_scale: Annotated[int, Field(ge=1, le=4)] = 1
 
 
 class DetectorConfig(_Strict):

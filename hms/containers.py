@@ -147,8 +147,13 @@ def build_shelf_bay(p, geom: ShelfGeometry, colours: ContainerModel | None = Non
     if colours is not None:
         rgba = {"board": colours.board, "left": colours.interior, "right": colours.interior,
                 "back": colours.interior, "ceiling": colours.board}
+    parts = bay_parts(geom)
+    if not visual:  # physics only: one compound static body is cheaper to simulate than five
+        col = p.createCollisionShapeArray([p.GEOM_BOX] * len(parts), halfExtents=[he for _, he, _ in parts],
+                                          collisionFramePositions=[c for _, _, c in parts], physicsClientId=client)
+        return [p.createMultiBody(0, col, -1, physicsClientId=client)]
     bodies = []
-    for name, he, centre in bay_parts(geom):
+    for name, he, centre in parts:
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=he, physicsClientId=client)
         vis = p.createVisualShape(p.GEOM_BOX, halfExtents=he, rgbaColor=list(rgba[name]), physicsClientId=client) if visual else -1
         bodies.append(p.createMultiBody(0, col, vis, basePosition=centre, physicsClientId=client))

@@ -166,7 +166,7 @@ def render_house(house: House, library, profile: Profile, renderer: ShelfRendere
         nbytes = save_npz(npz, arrays)
         png = base / f"{s.id}.png"
         labels = {o.id: o.class_label for o in s.objects}
-        _save_png(draw_detections(layers, view, labels), png)
+        _save_png(draw_detections(layers, view, labels, scale=profile.render.preview_scale), png)
         rel = profile_dir(profile.name)
         s.render = {
             "layers": str(npz.relative_to(rel)),

@@ -180,7 +180,7 @@ def _renderer(profile: Profile):
 
         from hms.render import ShelfRenderer
 
-        _RENDERER = ShelfRenderer(shadows=profile.render.shadows)
+        _RENDERER = ShelfRenderer(shadows=profile.render.shadows, windowed=profile.render.windowed_layers)
         atexit.register(_RENDERER.close)
     return _RENDERER
 

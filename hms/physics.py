@@ -132,6 +132,7 @@ class Slot:
     category: str
     flat_top: bool  # a stackable category lying in its upright pose
     occupied: bool = False
+    level: int = 1  # 1 = on the board, 2 = on one object, ...
 
 
 def _overlaps(fp, slots: list[Slot], gap) -> bool:
@@ -201,7 +202,8 @@ def propose(
         return R, pos, Slot(fp, h + cfg.rest_clearance, model.category, flat), h
     if not stackable or centre is not None:
         return None
-    supports = [s for s in taken if s.flat_top and not s.occupied and s.category == model.category]
+    supports = [s for s in taken if s.flat_top and not s.occupied and s.category == model.category
+                and s.level < gen.max_pile]
     for _ in range(cfg.place_attempts if supports else 0):
         sup = supports[int(rng.integers(len(supports)))]
         R, lo, hi, flat = draw_pose()
@@ -220,7 +222,7 @@ def propose(
         pos = np.array([x, y, sup.top - lo[2] + cfg.rest_clearance])
         h = float(hi[2] - lo[2])
         sup.occupied = True
-        return R, pos, Slot(fp, sup.top + h + cfg.rest_clearance, model.category, True), h
+        return R, pos, Slot(fp, sup.top + h + cfg.rest_clearance, model.category, True, level=sup.level + 1), h
     return None
 
 

@@ -45,6 +45,30 @@ class Camera:
 
         return p.computeProjectionMatrixFOV(self.fov, self.width / self.height, NEAR, FAR)
 
+    def pixel_bounds(self, points: np.ndarray) -> tuple[int, int, int, int]:
+        """Pixel window (x0, y0, x1, y1) that contains the projections of ``points`` (N, 3)."""
+        V = np.asarray(self.view, dtype=np.float64).reshape(4, 4).T  # pybullet matrices are column-major
+        P = np.asarray(self.projection, dtype=np.float64).reshape(4, 4).T
+        hom = np.c_[points, np.ones(len(points))] @ (P @ V).T
+        w = np.maximum(hom[:, 3], 1e-9)
+        px = (hom[:, 0] / w + 1) / 2 * self.width
+        py = (1 - hom[:, 1] / w) / 2 * self.height
+        return int(np.floor(px.min())), int(np.floor(py.min())), int(np.ceil(px.max())), int(np.ceil(py.max()))
+
+    def window_projection(self, x0: int, y0: int, w: int, h: int) -> list[float]:
+        """Projection whose w x h image is exactly the full image's pixels [y0:y0+h, x0:x0+w].
+
+        The clip coordinates are remapped affinely (x' = x W/w + ((W - 2 x0)/w - 1) w_c, the same
+        for y with the image's rows running down), so rasterisation and depth stay those of the
+        full frame: a small object renders in a fraction of a full frame's time.
+        """
+        W, H = self.width, self.height
+        S = np.eye(4)
+        S[0, 0], S[0, 3] = W / w, (W - 2 * x0) / w - 1
+        S[1, 1], S[1, 3] = H / h, 1 - (H - 2 * y0) / h
+        P = np.asarray(self.projection, dtype=np.float64).reshape(4, 4).T
+        return [float(v) for v in (S @ P).T.reshape(-1)]
+
 
 def shelf_camera(geom: ShelfGeometry, width: int, height: int, fov: float, margin: float = 1.04) -> Camera:
     """A camera framing the shelf opening (interior plus carcass) from the front."""
@@ -138,27 +162,49 @@ class ShelfLayers:
 class ShelfRenderer:
     """A pybullet DIRECT client that renders shelves; reuse one per process."""
 
-    def __init__(self, shadows: bool = False) -> None:
+    def __init__(self, shadows: bool = False, windowed: bool = True) -> None:
         from hms.physics import bullet_client
 
         self.p, self.client = bullet_client()
         self.shadows = shadows
+        self.windowed = windowed  # render each object alone in its own pixel window only
 
     def close(self) -> None:
         if self.client._client >= 0:
             self.p.disconnect(physicsClientId=self.client._client)
             self.client._client = -1
 
-    def _shoot(self, cam: Camera, segmentation: bool = False):
+    def _shoot(self, cam: Camera, segmentation: bool = False, window=None):
         flags = 0 if segmentation else self.p.ER_NO_SEGMENTATION_MASK
+        if window is None:
+            width, height, proj = cam.width, cam.height, cam.projection
+        else:
+            x0, y0, width, height = window
+            proj = cam.window_projection(x0, y0, width, height)
         w, h, rgb, zbuf, seg = self.client.getCameraImage(
-            cam.width, cam.height, cam.view, cam.projection, shadow=int(self.shadows),
+            width, height, cam.view, proj, shadow=int(self.shadows),
             lightDirection=LIGHT_DIRECTION, renderer=self.p.ER_TINY_RENDERER, flags=flags,
         )
         rgb = np.asarray(rgb, dtype=np.uint8).reshape(h, w, 4)[..., :3]
         zbuf = np.asarray(zbuf, dtype=np.float32).reshape(h, w)
         seg = np.asarray(seg, dtype=np.int32).reshape(h, w) if segmentation else None
         return rgb, zbuf, seg
+
+    def _window(self, cam: Camera, library: ObjectLibrary, model_id: str, scale: float, position, orientation):
+        """The pixel window (x0, y0, w, h) an object can cover, from its hull, with a margin."""
+        from scipy.spatial.transform import Rotation
+
+        from hms.physics import hull_vertices
+
+        m = library.get(model_id)
+        verts = hull_vertices(str(library.path(m.collision_mesh))) * scale
+        pts = verts @ Rotation.from_quat(orientation).as_matrix().T + np.asarray(position)
+        x0, y0, x1, y1 = cam.pixel_bounds(pts)
+        x0, y0 = max(0, x0 - 3), max(0, y0 - 3)
+        x1, y1 = min(cam.width, x1 + 3), min(cam.height, y1 + 3)
+        if x1 <= x0 or y1 <= y0:
+            return None
+        return x0, y0, x1 - x0, y1 - y0
 
     def _add_object(self, library: ObjectLibrary, model_id: str, scale: float, position, orientation) -> int:
         m = library.get(model_id)
@@ -177,23 +223,40 @@ class ShelfRenderer:
         for _, b, _, _ in bodies:
             c.resetBasePositionAndOrientation(b, far, [0, 0, 0, 1])
         alone = {}
-        for oid, b, pos, orn in bodies:
+        for (oid, b, pos, orn), (_, mid, sc, _, _) in zip(bodies, objects):
             c.resetBasePositionAndOrientation(b, list(pos), list(orn))
-            alone[oid] = self._shoot(cam)[:2]
+            if self.windowed:
+                window = self._window(cam, library, mid, sc, pos, orn)
+                if window is not None:
+                    alone[oid] = (window, *self._shoot(cam, window=window)[:2])
+            else:
+                alone[oid] = ((0, 0, cam.width, cam.height), *self._shoot(cam)[:2])
             c.resetBasePositionAndOrientation(b, far, [0, 0, 0, 1])
         build_shelf_bay(self.p, geom, colours, client=c._client, visual=True)
         bay_rgb, bay_z, _ = self._shoot(cam)
         layers = ShelfLayers(cam, bay_rgb, linear_depth(bay_z).astype(np.float32))
-        for oid, (rgb, zbuf) in alone.items():
+        for oid, _, _, _, _ in objects:
+            if oid not in alone:  # outside the view (should not happen for objects on the shelf)
+                layers.objects[oid] = ObjectLayer(0, 0, np.zeros((0, 0, 3), np.uint8), np.zeros((0, 0), np.float32))
+                continue
+            (wx, wy, _, _), rgb, zbuf = alone[oid]
             mask = zbuf < BACKGROUND_Z  # the cleared z-buffer reads 0.99999994, not 1
-            if not mask.any():  # outside the view (should not happen for objects on the shelf)
+            if not mask.any():
                 layers.objects[oid] = ObjectLayer(0, 0, np.zeros((0, 0, 3), np.uint8), np.zeros((0, 0), np.float32))
                 continue
             ys, xs = np.nonzero(mask)
             y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
             depth = np.where(mask, linear_depth(zbuf), np.inf).astype(np.float32)[y0:y1, x0:x1]
-            layers.objects[oid] = ObjectLayer(int(y0), int(x0), rgb[y0:y1, x0:x1].copy(), depth)
+            layers.objects[oid] = ObjectLayer(int(wy + y0), int(wx + x0), rgb[y0:y1, x0:x1].copy(), depth)
         return layers
+
+    def count_alone(self, geom: ShelfGeometry, library: ObjectLibrary, cam: Camera, obj) -> int:
+        """Pixels of one object rendered alone (fresh world): the slow way, for the benchmark."""
+        self.client.resetSimulation()
+        oid, mid, s, pos, orn = obj
+        self._add_object(library, mid, s, pos, orn)
+        _, zbuf, _ = self._shoot(cam)
+        return int((zbuf < BACKGROUND_Z).sum())
 
     def render_scene(self, geom: ShelfGeometry, colours: ContainerModel | None, objects, library: ObjectLibrary,
                      cam: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -23,7 +23,8 @@ def renderer():
 
 
 def _agreement(layers, renderer, profile, container, shelf, library, keep):
-    """Composite of ``keep`` vs a real render of the shelf holding only ``keep``."""
+    """Composite of ``keep`` vs a real render of the shelf holding only ``keep``: the share of
+    pixels whose object id matches, the share whose RGB matches, and the mean RGB difference."""
     rgb_c, _, idx_c = layers.composite(keep)
     objs = [o for o in shelf_objects(shelf) if o[0] in keep]
     rgb_r, _, idx_r = renderer.render_scene(
@@ -32,32 +33,51 @@ def _agreement(layers, renderer, profile, container, shelf, library, keep):
     order = list(layers.objects)
     to_real = np.array([keep.index(order[i]) if order[i] in keep else -2 for i in range(len(order))] + [-1])
     ids_match = float((to_real[idx_c] == idx_r).mean())
-    rgb_diff = float(np.abs(rgb_c.astype(int) - rgb_r.astype(int)).mean())
-    return ids_match, rgb_diff
+    diff = np.abs(rgb_c.astype(int) - rgb_r.astype(int))
+    return ids_match, float((diff.max(axis=2) == 0).mean()), float(diff.mean())
 
 
-def test_composite_equals_real_render_also_after_removals(ci_run, ci_profile, ci_library, renderer):
-    """Agreement stated: every pixel's object id matches and the mean RGB difference is 0.0."""
-    houses = load_houses(ci_profile, "placements", "train")
-    checked = 0
-    for c, s in list(houses[0].shelves())[:4]:
-        layers = render_shelf(renderer, ci_profile, c, s, ci_library)
-        ids = list(layers.objects)
-        rng = np.random.default_rng(checked)
-        for keep in (ids, ids[::2], [i for i in ids if rng.random() < 0.5], ids[:1]):
-            ids_match, rgb_diff = _agreement(layers, renderer, ci_profile, c, s, ci_library, list(keep))
-            assert ids_match == 1.0 and rgb_diff == 0.0, (s.id, keep, ids_match, rgb_diff)
-            checked += 1
+def _subsets(ids, seed):
+    rng = np.random.default_rng(seed)
+    return (ids, ids[::2], [i for i in ids if rng.random() < 0.5], ids[:1])
+
+
+def test_full_frame_composite_equals_real_render_also_after_removals(ci_run, ci_profile, ci_library):
+    """Agreement stated: every pixel's object id and RGB value match (mean difference 0.0)."""
+    exact = ShelfRenderer(windowed=False)
+    try:
+        checked = 0
+        for c, s in list(load_houses(ci_profile, "placements", "train")[0].shelves())[:4]:
+            layers = render_shelf(exact, ci_profile, c, s, ci_library)
+            for keep in _subsets(list(layers.objects), checked):
+                ids_match, rgb_match, rgb_diff = _agreement(layers, exact, ci_profile, c, s, ci_library, list(keep))
+                assert ids_match == 1.0 and rgb_match == 1.0 and rgb_diff == 0.0, (s.id, keep, ids_match, rgb_diff)
+                checked += 1
+    finally:
+        exact.close()
     assert checked == 16
+
+
+def test_windowed_composite_matches_real_render(ci_run, ci_profile, ci_library, renderer):
+    """The default (objects rendered in their own windows): object ids exact at every pixel,
+    RGB equal at >= 99.9% of pixels (a few texel-edge pixels differ), also after removals."""
+    worst_rgb = 1.0
+    for c, s in list(load_houses(ci_profile, "placements", "train")[0].shelves())[:4]:
+        layers = render_shelf(renderer, ci_profile, c, s, ci_library)
+        for keep in _subsets(list(layers.objects), 1):
+            ids_match, rgb_match, _ = _agreement(layers, renderer, ci_profile, c, s, ci_library, list(keep))
+            assert ids_match == 1.0, (s.id, keep)
+            worst_rgb = min(worst_rgb, rgb_match)
+    assert worst_rgb >= 0.999
 
 
 def test_shadows_break_exactness(ci_run, ci_profile, ci_library):
     """Why renders have no shadows: with them a composite is no longer the real image."""
-    shadowed = ShelfRenderer(shadows=True)
+    shadowed = ShelfRenderer(shadows=True, windowed=False)
     try:
         c, s = next(load_houses(ci_profile, "placements", "train")[0].shelves())
         layers = render_shelf(shadowed, ci_profile, c, s, ci_library)
-        ids_match, rgb_diff = _agreement(layers, shadowed, ci_profile, c, s, ci_library, list(layers.objects))
+        _, _, rgb_diff = _agreement(layers, shadowed, ci_profile, c, s, ci_library, list(layers.objects))
     finally:
         shadowed.close()
     assert rgb_diff > 0.0
