@@ -97,6 +97,8 @@ class PhysicsConfig(_Strict):
     #: settling always runs at least this many steps (a velocity test alone passes at step 1)
     min_settle_steps: Pos = 24
     max_settle_steps: Pos = 480
+    #: at rest = below both velocities on this many checks in a row (4 steps apart)
+    rest_checks: Pos = 3
     rest_linear_velocity: PosFloat = 0.005  # m/s
     rest_angular_velocity: PosFloat = 0.1  # rad/s
     max_penetration: PosFloat = 0.001  # m

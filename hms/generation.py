@@ -108,22 +108,30 @@ def build_layouts(profile: Profile, progress: ProgressFn | None = None) -> Stage
     return run_shards(layout_shards(profile), _layout_worker, profile.worker_count(), progress)
 
 
-# --- physics settling ----------------------------------------------------------------------
-
-def placement_shards(profile: Profile) -> list[Shard]:
+def _chained_shards(profile: Profile, stage: str, upstream: str, upstream_asset: str, sections: tuple[str, ...],
+                    message: str | None = None) -> list[Shard]:
+    """One shard per upstream shard; its inputs are that shard's file and the object library."""
     lib_file = library_dir(profile) / ObjectLibrary.FILE
     out = []
     for split in SPLITS:
         for i, _ in enumerate(shard_ranges(profile, split)):
-            src = shard_path(profile, "layouts", split, i)
+            src = shard_path(profile, upstream, split, i)
             if not src.exists():
                 raise FileNotFoundError(
-                    f"{src} is missing: materialise storage_layouts first "
-                    f"(hms run --profile {profile.name} --select storage_layouts)"
+                    f"{src} is missing: {message or f'materialise {upstream_asset} first'} "
+                    f"(hms run --profile {profile.name} --select {upstream_asset})"
                 )
-            out.append(Shard("placements", split, i, shard_path(profile, "placements", split, i), (src, lib_file),
-                             profile.digest("seed", "generation", "physics", "render", "detector", "split"), profile.source))
+            out.append(Shard(stage, split, i, shard_path(profile, stage, split, i), (src, lib_file),
+                             profile.digest(*sections), profile.source))
     return out
+
+
+# --- physics settling ----------------------------------------------------------------------
+
+def placement_shards(profile: Profile) -> list[Shard]:
+    # the physics stage renders test shelves to plant hidden targets: render settings count too
+    return _chained_shards(profile, "placements", "layouts", "storage_layouts",
+                           ("seed", "generation", "physics", "render", "detector", "split"))
 
 
 _WORLD = None
@@ -186,19 +194,7 @@ def _renderer(profile: Profile):
 
 
 def render_shards(profile: Profile) -> list[Shard]:
-    lib_file = library_dir(profile) / ObjectLibrary.FILE
-    out = []
-    for split in SPLITS:
-        for i, _ in enumerate(shard_ranges(profile, split)):
-            src = shard_path(profile, "placements", split, i)
-            if not src.exists():
-                raise FileNotFoundError(
-                    f"{src} is missing: materialise object_placements first "
-                    f"(hms run --profile {profile.name} --select object_placements)"
-                )
-            out.append(Shard("renders", split, i, shard_path(profile, "renders", split, i), (src, lib_file),
-                             profile.digest("render", "detector"), profile.source))
-    return out
+    return _chained_shards(profile, "renders", "placements", "object_placements", ("render", "detector"))
 
 
 def _render_worker(shard: Shard) -> dict:
@@ -224,18 +220,8 @@ def build_renders(profile: Profile, progress: ProgressFn | None = None) -> Stage
 # --- train/test split ----------------------------------------------------------------------
 
 def split_shards(profile: Profile) -> list[Shard]:
-    lib_file = library_dir(profile) / ObjectLibrary.FILE
-    out = []
-    for split in SPLITS:
-        for i, _ in enumerate(shard_ranges(profile, split)):
-            src = shard_path(profile, "renders", split, i)
-            if not src.exists():
-                raise FileNotFoundError(
-                    f"{src} is missing: materialise renders first (hms run --profile {profile.name} --select renders)"
-                )
-            out.append(Shard("dataset", split, i, shard_path(profile, "dataset", split, i), (src, lib_file),
-                             profile.digest("seed", "split", "detector"), profile.source))
-    return out
+    return _chained_shards(profile, "dataset", "renders", "renders", ("seed", "split", "detector"),
+                           message="materialise renders first")
 
 
 def _split_worker(shard: Shard) -> dict:

@@ -300,12 +300,15 @@ class ShelfWorld:
 
     def run_until_rest(self, bodies, cfg: PhysicsConfig, min_steps: int | None = None) -> int:
         min_steps = cfg.min_settle_steps if min_steps is None else min_steps
-        steps = 0
+        steps = quiet = 0
         while steps < cfg.max_settle_steps:
             self.client.stepSimulation()
             steps += 1
-            if steps >= min_steps and steps % 4 == 0 and self.at_rest(bodies, cfg):
-                break
+            if steps >= min_steps and steps % 4 == 0:
+                # at rest on several checks in a row: a rocking object passes through zero velocity
+                quiet = quiet + 1 if self.at_rest(bodies, cfg) else 0
+                if quiet >= cfg.rest_checks:
+                    break
         return steps
 
     def verify(self, pl: Placement, body: int, geom: ShelfGeometry, cfg: PhysicsConfig, check_drift: bool) -> str | None:
@@ -339,6 +342,7 @@ class SettleReport:
     dropped: list[str] = field(default_factory=list)
     max_penetration: float = 0.0
     max_drift: float = 0.0
+    failed_keys: list[str] = field(default_factory=list)  # objects that failed a verification
 
     def as_dict(self) -> dict:
         return {
@@ -377,6 +381,7 @@ def settle(
             pl.failure = world.verify(pl, b, geom, cfg, check_drift=True)
             if pl.failure:
                 report.failures[pl.failure] = report.failures.get(pl.failure, 0) + 1
+                report.failed_keys.append(pl.key)
                 failed.append(pl)
         if not failed:
             break
@@ -406,6 +411,47 @@ def settle(
     report.max_penetration = _deepest(world, active)
     report.max_drift = max((float(np.linalg.norm(pl.final_position - pl.position)) for pl in active), default=0.0)
     return active, report
+
+
+REST_TEST_STEPS = 48
+REST_TEST_MOTION = 0.002  # m
+
+
+@dataclass
+class RebuildResult:
+    """An object of a shelf rebuilt from its stored pose: how deep it penetrates, how far it moves."""
+
+    key: str
+    penetration: float
+    moved: float
+
+
+def rebuild_test(world: ShelfWorld, geom: ShelfGeometry, library: ObjectLibrary, cfg: PhysicsConfig,
+                 objects) -> list[RebuildResult]:
+    """Rebuild a shelf from stored poses ``(key, model, scale, position, quaternion)`` and test it.
+
+    Penetration is measured as built. A rebuilt shelf lacks the solver's warm start, so contacts
+    first push apart by up to ``max_penetration``: after ``min_settle_steps`` for that, the motion
+    over ``REST_TEST_STEPS`` more steps is what tells whether an object is at rest.
+    """
+    from scipy.spatial.transform import Rotation
+
+    world.reset(geom, cfg)
+    bodies = []
+    for key, model, scale, pos, quat in objects:
+        pl = Placement(key, model, scale, "whole", Rotation.from_quat(quat).as_matrix(), np.asarray(pos, float),
+                       Slot((0, 0, 0, 0), 0, model.category, False), 0.0)
+        bodies.append((key, world.add(pl, library, cfg)))
+    c = world.client
+    c.performCollisionDetection()
+    pen = {k: -min((cp[8] for cp in c.getContactPoints(bodyA=b)), default=0.0) for k, b in bodies}
+    for _ in range(cfg.min_settle_steps):
+        c.stepSimulation()
+    start = {k: np.array(c.getBasePositionAndOrientation(b)[0]) for k, b in bodies}
+    for _ in range(REST_TEST_STEPS):
+        c.stepSimulation()
+    return [RebuildResult(k, float(pen[k]), float(np.linalg.norm(np.array(c.getBasePositionAndOrientation(b)[0]) - start[k])))
+            for k, b in bodies]
 
 
 def _deepest(world: ShelfWorld, placements) -> float:

@@ -162,6 +162,13 @@ def place_shelf(house: House, shelf: Shelf, rng, library: ObjectLibrary, profile
     settled, report = settle(world, placements, geom, library, profile.physics, placer.resample)
     for reason, n in report.failures.items():
         stats[f"failed_{reason}"] += n
+    # per category: objects, verification failures (resampled), no footprint or dropped
+    kept = {pl.key for pl in settled}
+    for key, inst in placer.instances.items():
+        stats[f"category/{inst.category}/objects"] += 1
+        stats[f"category/{inst.category}/lost"] += key not in kept
+    for key in report.failed_keys:
+        stats[f"category/{placer.instances[key].category}/failed"] += 1
     stats["settled"] += len(settled)
     stats["dropped"] += len(report.dropped) + len(not_placed)
     stats["shelves"] += 1
@@ -170,12 +177,43 @@ def place_shelf(house: House, shelf: Shelf, rng, library: ObjectLibrary, profile
     shelf.objects = [o for o in shelf.objects if o.id in final]
     for o in shelf.objects:
         pl = final[o.id]
-        o.pose = Pose(tuple(float(v) for v in pl.final_position), tuple(float(v) for v in _canonical(pl.final_orientation)))
+        o.pose = _stored_pose(pl)
+    # what is stored must hold when rebuilt from the file (as the asset check does): objects that
+    # rock or creep there (thin or curved ones on few contacts) are dropped
+    unstable = _unstable(world, geom, library, profile, shelf)
+    if unstable:
+        shelf.objects = [o for o in shelf.objects if o.id not in unstable]
+        report.dropped += sorted(unstable)
+        stats["dropped_unstable_when_rebuilt"] += len(unstable)
+        stats["dropped"] += len(unstable)
     rep = report.as_dict()
     rep["not_placed"] = not_placed
     if plant is not None:
         rep["planted"] = plant
     shelf.settle = rep
+
+
+def _stored_pose(pl) -> Pose:
+    from hms.scene_graph import FLOAT_DIGITS
+
+    pos = tuple(round(float(v), FLOAT_DIGITS) for v in pl.final_position)
+    q = _canonical(pl.final_orientation)
+    return Pose(pos, tuple(round(float(v), FLOAT_DIGITS) for v in q))
+
+
+def _unstable(world, geom, library, profile, shelf, rounds: int = 3) -> set[str]:
+    """Objects that move in the rebuild test; repeated without them until the rest holds."""
+    from hms.physics import REST_TEST_MOTION, rebuild_test
+
+    out: set[str] = set()
+    for _ in range(rounds):
+        objs = [(o.id, library.get(o.model_id), o.scale, o.pose.position, o.pose.orientation)
+                for o in shelf.objects if o.id not in out]
+        moving = {r.key for r in rebuild_test(world, geom, library, profile.physics, objs) if r.moved > REST_TEST_MOTION}
+        if not moving:
+            break
+        out |= moving
+    return out
 
 
 def _silhouette(model, scale: float) -> float:

@@ -215,23 +215,19 @@ class ShelfRenderer:
                       cam: Camera) -> ShelfLayers:
         """``objects``: (id, model_id, scale, position, orientation) in the shelf frame."""
         c = self.client
-        c.resetSimulation()
-        # objects first, each alone (the others parked out of view); then the bay alone.
-        # (Bodies are parked, never removed: TinyRenderer keeps drawing removed bodies' visuals.)
-        far = [0.0, 0.0, -50.0]
-        bodies = [(oid, self._add_object(library, mid, s, pos, orn), pos, orn) for oid, mid, s, pos, orn in objects]
-        for _, b, _, _ in bodies:
-            c.resetBasePositionAndOrientation(b, far, [0, 0, 0, 1])
+        # each object alone in an otherwise empty world, then the bay alone. (A fresh world per
+        # object: TinyRenderer processes every body's triangles in every render, even out of view.)
         alone = {}
-        for (oid, b, pos, orn), (_, mid, sc, _, _) in zip(bodies, objects):
-            c.resetBasePositionAndOrientation(b, list(pos), list(orn))
+        for oid, mid, sc, pos, orn in objects:
+            c.resetSimulation()
+            self._add_object(library, mid, sc, pos, orn)
             if self.windowed:
                 window = self._window(cam, library, mid, sc, pos, orn)
                 if window is not None:
                     alone[oid] = (window, *self._shoot(cam, window=window)[:2])
             else:
                 alone[oid] = ((0, 0, cam.width, cam.height), *self._shoot(cam)[:2])
-            c.resetBasePositionAndOrientation(b, far, [0, 0, 0, 1])
+        c.resetSimulation()
         build_shelf_bay(self.p, geom, colours, client=c._client, visual=True)
         bay_rgb, bay_z, _ = self._shoot(cam)
         layers = ShelfLayers(cam, bay_rgb, linear_depth(bay_z).astype(np.float32))

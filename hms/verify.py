@@ -14,8 +14,10 @@ from hms.objects.library import ObjectLibrary
 from hms.scene_graph import House
 
 
-def check_library(library: ObjectLibrary, categories: set[str], min_per_category: int = 1) -> tuple[list[str], dict]:
-    """Every category has models; every model has files, a stable pose and loads in pybullet."""
+def check_library(library: ObjectLibrary, categories: set[str], min_per_category: int = 1,
+                  min_models: int = 1) -> tuple[list[str], dict]:
+    """Every category has ``min_per_category`` distinct models (variants do not count), the library
+    ``min_models`` in all; every model has files, a stable pose and loads in pybullet."""
     from hms.physics import bullet_client
 
     problems = []
@@ -25,6 +27,8 @@ def check_library(library: ObjectLibrary, categories: set[str], min_per_category
         if n < min_per_category:
             problems.append(f"category {c}: {n} distinct models, need {min_per_category}")
     p, client = bullet_client()
+    if len(library) < min_models:
+        problems.append(f"{len(library)} models in the library, need {min_models}")
     try:
         for m in library.models:
             for rel in (m.visual_mesh, m.collision_mesh) + ((m.texture,) if m.texture else ()):
@@ -38,7 +42,14 @@ def check_library(library: ObjectLibrary, categories: set[str], min_per_category
     finally:
         p.disconnect(physicsClientId=client._client)
         client._client = -1
-    summary = {"models": len(library), "categories": len(by_cat), "per_category": {c: len(v) for c, v in sorted(by_cat.items())}}
+    summary = {
+        "models": len(library),
+        "distinct": sum(1 for m in library.models if m.variant_of is None),
+        "procedural": sum(1 for m in library.models if m.procedural),
+        "categories": len(by_cat),
+        "per_category": {c: len(v) for c, v in sorted(by_cat.items())},
+        "skipped": library.skipped,
+    }
     return problems, summary
 
 
@@ -87,16 +98,15 @@ def check_layouts(houses: list[House], profile: Profile, split: str) -> tuple[li
 
 
 def check_placements(
-    houses: list[House], library: ObjectLibrary, profile: Profile, max_shelves: int | None = None, rest_steps: int = 48
+    houses: list[House], library: ObjectLibrary, profile: Profile, max_shelves: int | None = None
 ) -> tuple[list[str], dict]:
     """Rebuild shelves from the stored poses and check them in pybullet.
 
     Every object: has a pose, lies inside its shelf, penetrates nothing deeper than
-    ``max_penetration`` and stays put (moves < 2 mm) over ``rest_steps`` more simulation steps.
+    ``max_penetration`` and stays put when rebuilt from them (``hms.physics.rebuild_test``).
     """
-    from hms.physics import Placement, ShelfWorld, Slot
+    from hms.physics import REST_TEST_MOTION, REST_TEST_STEPS, ShelfWorld, rebuild_test
     from hms.placement import shelf_geometry
-    from scipy.spatial.transform import Rotation
 
     cfg = profile.physics
     problems: list[str] = []
@@ -109,31 +119,21 @@ def check_placements(
     try:
         for h, s in shelves:
             geom = shelf_geometry(s)
-            world.reset(geom, cfg)
-            bodies = []
+            objs = []
             for o in s.objects:
                 if o.pose is None:
                     problems.append(f"{h.id}/{s.id}/{o.id}: no pose")
                     continue
-                pos = np.array(o.pose.position)
-                pl = Placement(o.id, library.get(o.model_id), o.scale, o.side, Rotation.from_quat(o.pose.orientation).as_matrix(),
-                               pos, Slot((0, 0, 0, 0), 0, o.category, False), 0.0)
-                bodies.append((o, world.add(pl, library, cfg), pos))
+                pos = o.pose.position
                 if not (abs(pos[0]) <= geom.width / 2 and abs(pos[1]) <= geom.depth / 2 and 0 < pos[2] < geom.clearance):
                     problems.append(f"{h.id}/{s.id}/{o.id}: outside its shelf")
-            world.client.performCollisionDetection()
-            for o, b, _ in bodies:
-                deepest = -min((cp[8] for cp in world.client.getContactPoints(bodyA=b)), default=0.0)
-                worst_pen = max(worst_pen, deepest)
-                if deepest > cfg.max_penetration:
-                    problems.append(f"{h.id}/{s.id}/{o.id}: penetrates {deepest * 1000:.2f} mm")
-            for _ in range(rest_steps):
-                world.client.stepSimulation()
-            for o, b, pos in bodies:
-                moved = float(np.linalg.norm(np.array(world.client.getBasePositionAndOrientation(b)[0]) - pos))
-                worst_move = max(worst_move, moved)
-                if moved > 0.002:
-                    problems.append(f"{h.id}/{s.id}/{o.id}: not at rest (moved {moved * 1000:.1f} mm in {rest_steps} steps)")
+                objs.append((o.id, library.get(o.model_id), o.scale, pos, o.pose.orientation))
+            for r in rebuild_test(world, geom, library, cfg, objs):
+                worst_pen, worst_move = max(worst_pen, r.penetration), max(worst_move, r.moved)
+                if r.penetration > cfg.max_penetration:
+                    problems.append(f"{h.id}/{s.id}/{r.key}: penetrates {r.penetration * 1000:.2f} mm")
+                if r.moved > REST_TEST_MOTION:
+                    problems.append(f"{h.id}/{s.id}/{r.key}: not at rest (moved {r.moved * 1000:.1f} mm in {REST_TEST_STEPS} steps)")
     finally:
         world.close()
     summary = {

@@ -24,12 +24,15 @@ def _result(problems: list[str], summary: dict) -> AssetCheckResult:
     )
 
 
-@asset_check(asset="object_library", description="Every prior category has models; every model has its files, "
-             "stable poses summing to 1, and a collision mesh that pybullet loads.")
+@asset_check(asset="object_library", description="Every prior category has models (real-mesh catalogue: all 26 "
+             "categories with >= 5 distinct models, >= 150 models); every model has its files, stable poses summing "
+             "to 1, and a collision mesh that pybullet loads.")
 def library_complete(hms: HMSProfile) -> AssetCheckResult:
     profile = hms.load()
     cats = set().union(*(load_priors(profile, s).categories() for s in SPLITS))
-    return _result(*check_library(load_library(profile), cats))
+    real = profile.objects.source == "catalogue"
+    return _result(*check_library(load_library(profile), cats, min_per_category=5 if real else 1,
+                                  min_models=150 if real else 1))
 
 
 @asset_check(asset="storage_layouts", description="House counts per split; 1-2 categories and 4-15 objects per shelf; "

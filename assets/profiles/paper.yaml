@@ -4,8 +4,7 @@ description: the paper's dataset size (1000 train / 500 test scene graphs)
 seed: 0
 workers: 0
 objects:
-  source: procedural
-  variants_per_category: 12
+  source: catalogue
 generation:
   train_graphs: 1000
   test_graphs: 500

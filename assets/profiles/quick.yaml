@@ -1,11 +1,10 @@
-# quick: the default main job. Minutes on a 2-core laptop.
+# quick: the default main job, on real meshes. Minutes on a 2-core laptop.
 name: quick
 description: small dataset for a first end-to-end run (minutes on 2 cores)
 seed: 0
 workers: 0
 objects:
-  source: procedural
-  variants_per_category: 8
+  source: catalogue         # real meshes from assets/objects/catalogue.csv (make quick installs them)
 generation:
   train_graphs: 40
   test_graphs: 20

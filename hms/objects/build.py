@@ -21,6 +21,12 @@ def build_library(profile: Profile, progress: Callable[[int, int], None] | None 
     """Write the library under ``runs/<profile>/objects/``; reuse it when its inputs are unchanged."""
     root = library_dir(profile)
     digest = profile.digest("objects", "seed")
+    if profile.objects.source == "catalogue":
+        from hms.objects.catalogue import CATALOGUE, SOURCES
+        from hms.paths import assets_dir
+        from hms.shards import file_digest
+
+        digest += "|" + file_digest(assets_dir() / CATALOGUE)[:16] + file_digest(assets_dir() / SOURCES)[:16]
     stamp = root / "library.digest"
     if stamp.exists() and stamp.read_text() == digest and (root / ObjectLibrary.FILE).exists():
         return ObjectLibrary.load(root)
@@ -34,10 +40,31 @@ def build_library(profile: Profile, progress: Callable[[int, int], None] | None 
         models = [ObjectModel.from_dict(m) for s in shards for m in read_json(s.output)["models"]]
         lib = ObjectLibrary(root=root, models=models)
     else:
-        raise ConfigError(
-            f"profile {profile.name}: objects.source {profile.objects.source!r} is not available yet "
-            "(the real-mesh catalogue is built in a later stage); use 'procedural'"
-        )
+        from hms.objects.catalogue import CATALOGUE, SOURCES, load_catalogue, load_sources, source_root
+        from hms.paths import assets_dir
+
+        entries = load_catalogue()
+        sources = load_sources()
+        unknown = sorted({e.category for e in entries} - set(categories))
+        if unknown:
+            raise ConfigError(f"object catalogue: unknown categor(y/ies) {unknown} (see assets/categories.yaml)")
+        for name in sorted({e.source for e in entries}):
+            source_root(name, sources)  # a missing package stops here, naming its install command
+        shards = [
+            Shard("objects", cat, 0, root / "catalogue" / f"{cat}.json", (assets_dir() / CATALOGUE, assets_dir() / SOURCES),
+                  profile.digest("objects", "seed"), profile.source)
+            for cat in sorted({e.category for e in entries})
+        ]
+        run_shards(shards, _catalogue_worker, profile.worker_count(), (lambda d, t, m: progress(d, t)) if progress else None)
+        models, skipped = [], {}
+        for s in shards:
+            data = read_json(s.output)
+            models += [ObjectModel.from_dict(m) for m in data["models"]]
+            skipped.update(data["skipped"])
+        lib = ObjectLibrary(root=root, models=models, skipped=skipped)
+        from hms.objects.sheets import write_contact_sheets
+
+        write_contact_sheets(lib)
     lib.save()
     atomic_write_text(stamp, digest)
     return lib
@@ -58,6 +85,36 @@ def _procedural_worker(shard: Shard) -> dict:
     meta = {"stage": "objects", "category": shard.split, "input_digest": shard.input_digest()}
     atomic_write_text(shard.output, dumps({"meta": meta, "models": [asdict(m) for m in models]}))
     return {"models": len(models)}
+
+
+def _catalogue_worker(shard: Shard) -> dict:
+    """One category of the real-mesh catalogue (a shard of the library build)."""
+    from dataclasses import asdict
+
+    from hms.config import load_profile
+    from hms.objects.catalogue import import_entry, load_catalogue, load_sources
+    from hms.scene_graph import dumps
+
+    profile = load_profile(shard.profile_ref)
+    root = library_dir(profile)
+    label = load_categories()[shard.split]
+    sources = load_sources()
+    models, skipped = [], {}
+    for e in load_catalogue():
+        if e.category != shard.split:
+            continue
+        try:
+            models.append(import_entry(e, root, sources, label, profile.seed))
+        except ConfigError:
+            raise
+        except Exception as err:  # an unreadable mesh
+            if not e.optional:
+                raise ValueError(f"object {e.id} ({e.source}: {e.locator}) cannot be imported: {err}; "
+                                 "fix it or mark it optional in assets/objects/catalogue.csv") from err
+            skipped[e.id] = f"{type(err).__name__}: {err}"
+    meta = {"stage": "objects", "category": shard.split, "input_digest": shard.input_digest()}
+    atomic_write_text(shard.output, dumps({"meta": meta, "models": [asdict(m) for m in models], "skipped": skipped}))
+    return {"models": len(models), "skipped": len(skipped)}
 
 
 def load_library(profile: Profile) -> ObjectLibrary:

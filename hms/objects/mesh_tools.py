@@ -12,8 +12,12 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+from PIL import Image
 
 from hms.objects.library import StablePose
+
+MAX_HULL_FACES = 300
+MAX_TEXTURE = 512  # px; scanned models ship 2048^2 textures, far more than a 320x240 render uses
 
 
 def quat_from_matrix(R: np.ndarray) -> tuple[float, float, float, float]:
@@ -78,6 +82,20 @@ def face_front(R: np.ndarray, verts: np.ndarray) -> np.ndarray:
     return best
 
 
+def simple_hull(mesh: trimesh.Trimesh, max_faces: int = MAX_HULL_FACES) -> trimesh.Trimesh:
+    """The convex hull, decimated when large (scans give hulls of thousands of faces: slow stable
+    poses and contact tests for a sub-millimetre difference), and re-hulled so it stays convex."""
+    hull = mesh.convex_hull
+    if len(hull.faces) > max_faces:
+        try:
+            small = hull.simplify_quadric_decimation(face_count=max_faces)
+            if len(small.vertices) >= 4:
+                hull = small.convex_hull
+        except Exception:  # no decimation backend: keep the full hull
+            pass
+    return hull
+
+
 def write_model_meshes(mesh: trimesh.Trimesh, out_dir: Path) -> dict:
     """Centre ``mesh`` (metres, Z up) on its hull's centre of mass and write visual + collision files.
 
@@ -85,9 +103,16 @@ def write_model_meshes(mesh: trimesh.Trimesh, out_dir: Path) -> dict:
     library root are filled in by the caller from ``out_dir``).
     """
     out_dir.mkdir(parents=True, exist_ok=True)
-    hull = mesh.convex_hull
-    com = np.asarray(hull.center_mass)
     mesh = mesh.copy()
+    if isinstance(mesh.visual, trimesh.visual.TextureVisuals) and mesh.visual.material is not None:
+        mat = mesh.visual.material
+        mat.name = "material_0"  # a safe, predictable file name (sources use names like "a:b")
+        img = getattr(mat, "image", None)
+        if img is not None and max(img.size) > MAX_TEXTURE:
+            k = MAX_TEXTURE / max(img.size)
+            mat.image = img.resize((max(1, int(img.size[0] * k)), max(1, int(img.size[1] * k))), Image.LANCZOS)
+    hull = simple_hull(mesh)
+    com = np.asarray(hull.center_mass)
     mesh.apply_translation(-com)
     hull.apply_translation(-com)
     visual = out_dir / "visual.obj"

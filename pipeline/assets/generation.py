@@ -19,6 +19,16 @@ def _stage_metadata(profile, stage: str, result: StageResult) -> dict:
     }
 
 
+def _category_table(s: dict) -> str:
+    """Markdown: per category, how often objects failed verification (and were resampled) or were lost."""
+    cats = sorted({k.split("/")[1] for k in s if k.startswith("category/")})
+    rows = ["| category | objects | failed verification | lost (no footprint / dropped) |", "| --- | ---: | ---: | ---: |"]
+    for c in cats:
+        n = max(1, s.get(f"category/{c}/objects", 0))
+        rows.append(f"| {c} | {int(n)} | {s.get(f'category/{c}/failed', 0) / n:.1%} | {s.get(f'category/{c}/lost', 0) / n:.1%} |")
+    return "\n".join(rows)
+
+
 @asset(
     group_name="layouts",
     deps=["object_library"],
@@ -70,7 +80,9 @@ def object_placements(context: AssetExecutionContext, hms: HMSProfile) -> Materi
                 "failed_verification_rate": round(failed_first / objects, 4),
                 "no_free_footprint_rate": round(s.get("no_free_footprint", 0) / objects, 4),
                 "dropped_rate": round(s.get("dropped", 0) / objects, 4),
-                "outcomes": MetadataValue.json({k: int(v) for k, v in sorted(s.items()) if k != "settle_seconds"}),
+                "outcomes": MetadataValue.json({k: int(v) for k, v in sorted(s.items())
+                                                if k != "settle_seconds" and not k.startswith("category/")}),
+                "per_category": MetadataValue.md(_category_table(s)),
             }
         )
     return MaterializeResult(metadata=meta)

@@ -5,6 +5,11 @@ import time
 
 from dagster import AssetExecutionContext, MaterializeResult, MetadataValue, asset
 
+import base64
+import io
+
+from PIL import Image
+
 from hms.objects.build import build_library
 from pipeline.resources import HMSProfile
 
@@ -22,8 +27,16 @@ def object_library(context: AssetExecutionContext, hms: HMSProfile) -> Materiali
 
     lib = build_library(profile, progress=progress)
     per_cat = {c: len(ms) for c, ms in sorted(lib.by_category().items())}
+    extra = {}
+    sheets = sorted((lib.root / "sheets").glob("*.png"))
+    if sheets:
+        extra["contact_sheets"] = MetadataValue.json({p.stem: str(p) for p in sheets})
+        extra["contact_sheet_preview"] = _thumbnails(sheets[:8])
     return MaterializeResult(
         metadata={
+            **extra,
+            "distinct_models": sum(1 for m in lib.models if m.variant_of is None),
+            "procedural_models": sum(1 for m in lib.models if m.procedural),
             "profile": profile.name,
             "source": profile.objects.source,
             "models": len(lib),
@@ -34,3 +47,15 @@ def object_library(context: AssetExecutionContext, hms: HMSProfile) -> Materiali
             "seconds": round(time.perf_counter() - t0, 2),
         }
     )
+
+
+def _thumbnails(paths) -> MetadataValue:
+    """Contact sheets, downscaled, as Markdown images (the Dagster UI shows them inline)."""
+    parts = []
+    for p in paths:
+        img = Image.open(p)
+        img.thumbnail((480, 480))
+        buf = io.BytesIO()
+        img.convert("RGB").save(buf, format="JPEG", quality=80)
+        parts.append(f"**{p.stem}**\n\n![{p.stem}](data:image/jpeg;base64,{base64.b64encode(buf.getvalue()).decode()})")
+    return MetadataValue.md("\n\n".join(parts))
