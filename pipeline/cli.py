@@ -43,8 +43,8 @@ def cmd_run(args) -> int:
     profile = load_profile(args.profile)  # validate before any work starts
     os.environ["HMS_PROGRESS_BAR"] = "0" if args.no_progress else "1"
     log_level = args.log_level or ("INFO" if args.no_progress else "WARNING")
-    selection = args.select or "*"
-    print(f"hms run: profile {profile.name} ({profile.source}), selection {selection!r}", file=sys.stderr)
+    selection = args.select  # None: everything
+    print(f"hms run: profile {profile.name} ({profile.source}), selection {selection or 'all assets'}", file=sys.stderr)
     result = materialize(
         [*ALL_ASSETS, *ALL_CHECKS],
         selection=selection,
@@ -203,12 +203,18 @@ def _objects_markdown(lib) -> str:
     out += ["", "## Per category", "", "| category | distinct | real | procedural fill |", "| --- | ---: | ---: | ---: |"]
     for c in sorted(distinct):
         out.append(f"| {c} | {distinct[c]} | {real[c]} | {distinct[c] - real[c]} |")
-    out += ["", "## Models", "", "| id | category | description | source | size (cm) | licence | notes |",
-            "| --- | --- | --- | --- | --- | --- | --- |"]
+    out += ["", "## Models", "", "| id | category | description | source | size (cm) | licence | credit | notes |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    import re
+
     for m in models:
         size = " x ".join(f"{100 * v:.0f}" for v in m.extents)
         tag = "procedural" if m.procedural else (f"variant of `{m.variant_of}`" if m.variant_of else "")
-        out.append(f"| `{m.id}` | {m.category} | {m.description} | {m.source} | {size} | {m.licence} | {tag} |")
+        if "PROXY" in m.notes:
+            tag = (tag + "; " if tag else "") + "proxy"
+        credit = re.search(r"catalog id \S+ \('([^']+)', ([^)]+)\)", m.notes)
+        credit = f"'{credit.group(1)}' by {credit.group(2)}" if credit else ""
+        out.append(f"| `{m.id}` | {m.category} | {m.description} | {m.source} | {size} | {m.licence} | {credit} | {tag} |")
     return "\n".join(out)
 
 
