@@ -36,7 +36,7 @@ from PIL import Image
 
 from hms.config import ConfigError, load_yaml
 from hms.objects.library import ObjectModel
-from hms.objects.mesh_tools import write_model_meshes
+from hms.objects.mesh_tools import import_model
 from hms.objects.procedural import COLOURS, generate_model
 from hms.paths import assets_dir
 
@@ -265,22 +265,7 @@ def import_entry(entry: Entry, out_root: Path, sources: dict, class_label: str, 
     if reader is None:
         raise ConfigError(f"{entry.id}: no reader for source {entry.source!r}")
     mesh = normalise(reader(entry, source_root(entry.source, sources)), entry)
-    rel = Path(entry.source) / entry.id
-    geo = write_model_meshes(mesh, out_root / rel)
-    return ObjectModel(
-        id=entry.id,
-        category=entry.category,
-        class_label=class_label,
-        description=entry.description,
-        source=entry.source,
-        licence=licence_of(entry, sources),
-        visual_mesh=str(rel / "visual.obj"),
-        collision_mesh=str(rel / "collision.obj"),
-        texture=str(rel / "material_0.png") if geo["texture"] else None,
-        extents=geo["extents"],
-        volume=geo["volume"],
-        stable_poses=geo["stable_poses"],
-        procedural=False,
-        variant_of=entry.variant_of,
-        notes=entry.notes,
-    )
+    return import_model(mesh, out_root, Path(entry.source) / entry.id, id=entry.id, category=entry.category,
+                        class_label=class_label, description=entry.description, source=entry.source,
+                        licence=licence_of(entry, sources), procedural=False, variant_of=entry.variant_of,
+                        notes=entry.notes)

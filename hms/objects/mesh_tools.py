@@ -14,7 +14,7 @@ import numpy as np
 import trimesh
 from PIL import Image
 
-from hms.objects.library import StablePose
+from hms.objects.library import ObjectModel, StablePose
 
 MAX_HULL_FACES = 300
 MAX_TEXTURE = 512  # px; scanned models ship 2048^2 textures, far more than a 320x240 render uses
@@ -129,3 +129,21 @@ def write_model_meshes(mesh: trimesh.Trimesh, out_dir: Path) -> dict:
         "volume": float(hull.volume),
         "stable_poses": stable_poses(hull),
     }
+
+
+def import_model(mesh: trimesh.Trimesh, out_root: Path, rel: Path, **fields) -> ObjectModel:
+    """Write ``mesh`` under ``out_root/rel`` and describe it: the one way every source makes a model.
+
+    ``fields``: the ObjectModel fields that are not about geometry (id, category, class_label,
+    description, source, licence, procedural, variant_of, notes).
+    """
+    geo = write_model_meshes(mesh, out_root / rel)
+    return ObjectModel(
+        visual_mesh=str(rel / "visual.obj"),
+        collision_mesh=str(rel / "collision.obj"),
+        texture=str(rel / "material_0.png") if geo["texture"] else None,
+        extents=geo["extents"],
+        volume=geo["volume"],
+        stable_poses=geo["stable_poses"],
+        **fields,
+    )
