@@ -238,7 +238,7 @@ def load_profile(name_or_path: str | Path) -> Profile:
         raise ConfigError(_format_validation(e, path)) from None
     if profile.name != path.stem:
         raise ConfigError(f"invalid profile {path}:\n  name: {profile.name!r} must match the file name {path.stem!r}")
-    profile._source = str(path)
+    profile._source = str(path.resolve())
     # Cross-file checks (priors, containers, categories) so that errors surface before work.
     from hms.priors import load_priors
     from hms.containers import load_container_models

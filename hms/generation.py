@@ -41,8 +41,13 @@ def shard_path(profile: Profile, stage: str, split: str, index: int) -> Path:
     return stage_dir(profile, stage, split) / f"shard-{index:05d}.json"
 
 
-@lru_cache(maxsize=4)
 def _cached_profile(ref: str) -> Profile:
+    path = Path(ref)
+    return _load_profile_at(ref, path.stat().st_mtime_ns if path.exists() else 0)
+
+
+@lru_cache(maxsize=8)
+def _load_profile_at(ref: str, mtime: int) -> Profile:
     return load_profile(ref)
 
 
@@ -109,18 +114,30 @@ def build_layouts(profile: Profile, progress: ProgressFn | None = None) -> Stage
 
 
 def _chained_shards(profile: Profile, stage: str, upstream: str, upstream_asset: str, sections: tuple[str, ...],
-                    message: str | None = None) -> list[Shard]:
-    """One shard per upstream shard; its inputs are that shard's file and the object library."""
+                    message: str | None = None, upstream_shards=None) -> list[Shard]:
+    """One shard per upstream shard; its inputs are that shard's file and the object library.
+
+    The upstream shards must exist and be current (their stored digest is what the profile and
+    their inputs give now): a stage never builds on data made under other settings.
+    """
+    from hms.shards import stored_digest
+
     lib_file = library_dir(profile) / ObjectLibrary.FILE
+    ups = {(u.split, u.index): u for u in upstream_shards(profile)} if upstream_shards else {}
     out = []
     for split in SPLITS:
         for i, _ in enumerate(shard_ranges(profile, split)):
             src = shard_path(profile, upstream, split, i)
+            hint = f"{message or f'materialise {upstream_asset} first'} (hms run --profile {profile.name} --select {upstream_asset})"
             if not src.exists():
-                raise FileNotFoundError(
-                    f"{src} is missing: {message or f'materialise {upstream_asset} first'} "
-                    f"(hms run --profile {profile.name} --select {upstream_asset})"
-                )
+                raise FileNotFoundError(f"{src} is missing: {hint}")
+            if ups:
+                try:
+                    current = stored_digest(src) == ups[(split, i)].input_digest()
+                except (FileNotFoundError, KeyError):
+                    current = False
+                if not current:
+                    raise FileNotFoundError(f"{src} is out of date for the current profile and inputs: {hint}")
             out.append(Shard(stage, split, i, shard_path(profile, stage, split, i), (src, lib_file),
                              profile.digest(*sections), profile.source))
     return out
@@ -131,7 +148,7 @@ def _chained_shards(profile: Profile, stage: str, upstream: str, upstream_asset:
 def placement_shards(profile: Profile) -> list[Shard]:
     # the physics stage renders test shelves to plant hidden targets: render settings count too
     return _chained_shards(profile, "placements", "layouts", "storage_layouts",
-                           ("seed", "generation", "physics", "render", "detector", "split"))
+                           ("seed", "generation", "physics", "render", "detector", "split"), upstream_shards=layout_shards)
 
 
 _WORLD = None
@@ -182,19 +199,24 @@ _RENDERER = None
 
 
 def _renderer(profile: Profile):
+    """The process's renderer, made again when the render settings change."""
     global _RENDERER
-    if _RENDERER is None:
+    r = profile.render
+    if _RENDERER is None or (_RENDERER.shadows, _RENDERER.windowed) != (r.shadows, r.windowed_layers):
         import atexit
 
         from hms.render import ShelfRenderer
 
-        _RENDERER = ShelfRenderer(shadows=profile.render.shadows, windowed=profile.render.windowed_layers)
+        if _RENDERER is not None:
+            _RENDERER.close()
+        _RENDERER = ShelfRenderer(shadows=r.shadows, windowed=r.windowed_layers)
         atexit.register(_RENDERER.close)
     return _RENDERER
 
 
 def render_shards(profile: Profile) -> list[Shard]:
-    return _chained_shards(profile, "renders", "placements", "object_placements", ("render", "detector"))
+    return _chained_shards(profile, "renders", "placements", "object_placements", ("render", "detector"),
+                           upstream_shards=placement_shards)
 
 
 def _render_worker(shard: Shard) -> dict:
@@ -221,19 +243,19 @@ def build_renders(profile: Profile, progress: ProgressFn | None = None) -> Stage
 
 def split_shards(profile: Profile) -> list[Shard]:
     return _chained_shards(profile, "dataset", "renders", "renders", ("seed", "split", "detector"),
-                           message="materialise renders first")
+                           message="materialise renders first", upstream_shards=render_shards)
 
 
 def _split_worker(shard: Shard) -> dict:
     import numpy as np
 
     from hms.io import atomic_write_text
-    from hms.split import assign_targets, held_out_models
+    from hms.split import assign_targets, held_out_set
     from hms.scene_graph import dumps, to_jsonable
 
     profile = _cached_profile(shard.profile_ref)
     library = _library(profile)
-    held = {m for ms in held_out_models(library, profile).values() for m in ms}
+    held = held_out_set(library, profile)
     _, houses = read_houses(shard.inputs[0])
     stats: Counter = Counter()
     entries = []
@@ -257,11 +279,13 @@ def _split_worker(shard: Shard) -> dict:
 def build_split(profile: Profile, progress: ProgressFn | None = None) -> StageResult:
     """Held-out targets, per-house target(s), one JSON per scene graph and an index (sharded)."""
     from hms.io import atomic_write_text, read_json
-    from hms.split import held_out_models
+    from hms.split import held_out_models, held_out_set
     from hms.scene_graph import dumps
 
     result = run_shards(split_shards(profile), _split_worker, profile.worker_count(), progress)
-    index = {"profile": profile.name, "seed": profile.seed, "held_out": held_out_models(_library(profile), profile)}
+    lib = _library(profile)
+    index = {"profile": profile.name, "seed": profile.seed, "held_out": held_out_models(lib, profile),
+             "held_out_with_variants": sorted(held_out_set(lib, profile))}
     for split in SPLITS:
         rows = []
         for i, _ in enumerate(shard_ranges(profile, split)):

@@ -19,6 +19,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; outputs are ordinary readable files
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -38,3 +39,12 @@ def read_json(path: Path):
         raise FileNotFoundError(f"{path} does not exist: materialise the asset that writes it first") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"{path} is corrupt ({e}); delete it and rerun to regenerate") from None
+
+
+def replace_dir(tmp_dir: Path, final: Path) -> None:
+    """Move a fully written directory into place (removing an older one first)."""
+    import shutil
+
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp_dir, final)

@@ -64,9 +64,12 @@ class LayoutStats:
 
 def _ensure_held_out(rooms: dict, library: ObjectLibrary, profile: Profile, rng, stats: LayoutStats) -> None:
     """A test house must be able to hide a held-out object: swap one in if chance gave none."""
-    from hms.split import held_out_models
+    from hms.split import held_out_set
 
-    held = held_out_models(library, profile)
+    held_ids = held_out_set(library, profile)
+    held: dict[str, list[str]] = {}
+    for m in sorted(held_ids):
+        held.setdefault(library.get(m).category, []).append(m)
     objects = [o for cs in rooms.values() for c in cs for s in c.shelves for o in s.objects]
     used = {o.model_id for o in objects}
     if any(m in used for ms in held.values() for m in ms):

@@ -11,7 +11,9 @@ Definitions (all from the depth layers of :mod:`hms.render`):
   pixels (it hides that share of ``t``, alone or together with others);
 - the minimal removals of ``t`` are a smallest set of objects whose removal makes ``t``
   detectable, in an order the agent can carry out (each removed object detectable when it is
-  removed). None when no such set exists (the carcass hides too much, or objects are locked).
+  removed), searched exactly among the objects in front of ``t``, those in front of them and so
+  on (at most ``MAX_SEARCH_OCCLUDERS``, most-hiding first). None when no such set exists (the
+  carcass hides too much) or none is found among those candidates.
 """
 
 from __future__ import annotations
@@ -89,8 +91,18 @@ class ShelfView:
         if self.visibility(t) >= self.min_visible:
             return []
         fronts, _ = self._front[t]
-        cands = [o for o in self.ids if o in fronts]
-        cands.sort(key=lambda o: (-int(fronts[o].sum()), o))
+        # what hides t first (most pixels first), then what hides those, and so on: an occluder
+        # may itself be locked behind an object that does not overlap t
+        cands = sorted((o for o in self.ids if o in fronts), key=lambda o: (-int(fronts[o].sum()), o))
+        frontier = list(cands)
+        while frontier and len(cands) < MAX_SEARCH_OCCLUDERS:
+            nxt = []
+            for o in frontier:
+                for b in sorted(self._front[o][0], key=lambda b: (-int(self._front[o][0][b].sum()), b)):
+                    if b != t and b not in cands and b not in nxt:
+                        nxt.append(b)
+            cands += nxt
+            frontier = nxt
         cands = cands[:MAX_SEARCH_OCCLUDERS]
         for k in range(1, len(cands) + 1):
             for subset in combinations(cands, k):

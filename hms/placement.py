@@ -73,8 +73,14 @@ def place_house(house: House, library: ObjectLibrary, profile: Profile, world: S
     for k, (_, shelf) in enumerate(house.shelves()):
         rng = house_rng(profile.seed, house.split, house.index, stage=100 + k)
         place_shelf(house, shelf, rng, library, profile, world, unused, stats)
-    # a shelf that ended below the minimum is left out (and then empty containers and rooms),
-    # so the settled houses keep the layout invariants
+    prune_house(house, profile, stats)
+    return stats
+
+
+def prune_house(house: House, profile: Profile, stats: Counter) -> None:
+    """Leave out shelves below the minimum, then empty containers and rooms, so that settled
+    houses keep the layout invariants."""
+    g = profile.generation
     for room in house.rooms:
         for c in room.containers:
             kept = [s for s in c.shelves if len(s.objects) >= g.objects_per_shelf[0]]
@@ -84,7 +90,6 @@ def place_house(house: House, library: ObjectLibrary, profile: Profile, world: S
     house.rooms = [r for r in house.rooms if r.containers]
     for k, r in enumerate(house.rooms):
         r.id = f"r{k}"
-    return stats
 
 
 def place_shelf(house: House, shelf: Shelf, rng, library: ObjectLibrary, profile: Profile, world: ShelfWorld,
@@ -174,6 +179,9 @@ def place_shelf(house: House, shelf: Shelf, rng, library: ObjectLibrary, profile
     stats["shelves"] += 1
     stats["steps"] += report.steps
     final = {pl.key: pl for pl in settled}
+    for o in shelf.objects:  # what did not make it frees its model for replacements and top-ups
+        if o.id not in final and all(m.id != o.model_id for m in unused.setdefault(o.category, [])):
+            unused[o.category].append(library.get(o.model_id))
     shelf.objects = [o for o in shelf.objects if o.id in final]
     for o in shelf.objects:
         pl = final[o.id]
@@ -182,6 +190,9 @@ def place_shelf(house: House, shelf: Shelf, rng, library: ObjectLibrary, profile
     # rock or creep there (thin or curved ones on few contacts) are dropped
     unstable = _unstable(world, geom, library, profile, shelf)
     if unstable:
+        for o in shelf.objects:
+            if o.id in unstable:
+                unused.setdefault(o.category, []).append(library.get(o.model_id))
         shelf.objects = [o for o in shelf.objects if o.id not in unstable]
         report.dropped += sorted(unstable)
         stats["dropped_unstable_when_rebuilt"] += len(unstable)

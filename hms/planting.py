@@ -14,7 +14,7 @@ from hms.config import Profile
 from hms.layout import house_rng
 from hms.objects.library import ObjectLibrary
 from hms.physics import ShelfWorld
-from hms.placement import place_shelf
+from hms.placement import place_shelf, prune_house
 from hms.scene_graph import House
 
 
@@ -56,8 +56,11 @@ def ensure_hidden_held_out(house: House, library: ObjectLibrary, profile: Profil
         target = cands[int(rng.integers(len(cands)))]
         place_shelf(house, shelf, rng, library, profile, world, unused, stats, plant=target)
         stats["plant_attempts"] += 1
-        if hidden_held_out(house, library, profile, renderer, held, shelves={shelf.id}):
+        if (len(shelf.objects) >= profile.generation.objects_per_shelf[0]
+                and hidden_held_out(house, library, profile, renderer, held, shelves={shelf.id})):
             stats["planted"] += 1
+            prune_house(house, profile, stats)
             return stats
     stats["plant_failed"] += 1
+    prune_house(house, profile, stats)
     return stats

@@ -106,6 +106,8 @@ def parse_priors(data: dict, path: Path, split: str, categories: set[str], conta
                     if cat not in categories:
                         raise ConfigError(f"{path}: {skey}.{side}: unknown category {cat!r} (see assets/categories.yaml)")
                     pairs.append((side, cat))
+            if len(set(pairs)) != len(pairs) or len({c for _, c in pairs}) != len(pairs):
+                raise ConfigError(f"{path}: {skey}: a category is listed twice")
             if "whole" in sides and len(sides) > 1:
                 raise ConfigError(f"{path}: {skey}: 'whole' cannot be combined with 'left'/'right'")
             if not 1 <= len(pairs) <= 2:

@@ -94,6 +94,14 @@ class StageResult:
             self.stats[k] = self.stats.get(k, 0) + v
 
 
+def _run_one(worker: Callable[[Shard], dict], shard: Shard) -> dict:
+    """Run a shard and write its stats beside its data file, in the worker (so that a failing
+    sibling shard cannot leave a finished one without them)."""
+    stats = worker(shard)
+    _save_stats(shard.output, stats)
+    return stats
+
+
 def run_shards(
     shards: list[Shard],
     worker: Callable[[Shard], dict],
@@ -121,9 +129,7 @@ def run_shards(
     if todo:
         if workers <= 1 or len(todo) == 1:
             for s in todo:
-                stats = worker(s)
-                _save_stats(s.output, stats)
-                result.add_stats(stats)
+                result.add_stats(_run_one(worker, s))
                 result.ran.append(s.name)
                 done += 1
                 if progress:
@@ -131,13 +137,11 @@ def run_shards(
         else:
             ctx = mp.get_context("spawn")  # no inherited pybullet or Dagster state
             with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
-                futures = {pool.submit(worker, s): s for s in todo}
+                futures = {pool.submit(_run_one, worker, s): s for s in todo}
                 for fut in as_completed(futures):
                     s = futures[fut]
                     try:
-                        stats = fut.result()
-                        _save_stats(s.output, stats)
-                        result.add_stats(stats)
+                        result.add_stats(fut.result())
                     except Exception as e:
                         for f in futures:
                             f.cancel()

@@ -27,7 +27,9 @@ def held_out_models(library, profile: Profile) -> dict[str, list[str]]:
 
 
 def held_out_set(library, profile: Profile) -> set[str]:
-    return {m for ms in held_out_models(library, profile).values() for m in ms}
+    """Held-out models and their variants (a recoloured copy of a held-out model is held out too)."""
+    held = {m for ms in held_out_models(library, profile).values() for m in ms}
+    return held | {m.id for m in library.models if m.variant_of in held}
 
 
 def assign_targets(house: House, held_out: set[str], rng: np.random.Generator, min_visible: float) -> None:

@@ -41,6 +41,17 @@ def cmd_run(args) -> int:
     from pipeline.resources import HMSProfile
 
     profile = load_profile(args.profile)  # validate before any work starts
+    if args.select:
+        from dagster import AssetSelection
+        from dagster._core.errors import DagsterError
+
+        from pipeline.definitions import defs
+
+        try:
+            AssetSelection.from_string(args.select).resolve(defs.resolve_asset_graph())
+        except (DagsterError, Exception) as e:
+            names = ", ".join(a.key.to_user_string() for a in ALL_ASSETS)
+            raise ConfigError(f"--select {args.select!r}: not a valid asset selection ({e}); assets: {names}") from None
     os.environ["HMS_PROGRESS_BAR"] = "0" if args.no_progress else "1"
     log_level = args.log_level or ("INFO" if args.no_progress else "WARNING")
     selection = args.select  # None: everything
@@ -93,14 +104,17 @@ def cmd_dev(args) -> int:
     if args.profile:
         env["HMS_PROFILE"] = args.profile
     cmd = [sys.executable, "-m", "dagster", "dev", "-h", "127.0.0.1", "-p", str(args.port)]
-    print(f"hms dev: Dagster UI on http://127.0.0.1:{args.port} (Ctrl-C stops it)", file=sys.stderr)
-    # default signal handlers, so that SIGINT/SIGTERM reach dagster even from a background job
+    print(f"hms dev: Dagster UI on http://127.0.0.1:{args.port} (Ctrl-C or SIGTERM stops it)", file=sys.stderr)
+    # a job started in the background inherits an ignored SIGINT: restore the default handlers in
+    # the child (dagster dev shuts down on SIGINT) and forward SIGINT/SIGTERM from this process
     proc = subprocess.Popen(cmd, cwd=root, env=env, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    try:
-        return proc.wait()
-    except KeyboardInterrupt:
+
+    def forward(signum, frame):
         proc.send_signal(signal.SIGINT)
-        return proc.wait()
+
+    signal.signal(signal.SIGINT, forward)
+    signal.signal(signal.SIGTERM, forward)
+    return proc.wait()
 
 
 def cmd_profiles(args) -> int:
@@ -170,7 +184,13 @@ def cmd_show_shelf(args) -> int:
     shown = target if any(o.id == target for o in shelf.objects) else None
     img = draw_detections(layers, view, labels, removed=removed, target=shown, scale=args.scale)
     out = Path(args.out or f"{house.id}_{shelf.id}.png")
-    img.save(out)
+    import io
+
+    from hms.io import atomic_write_bytes
+
+    buf = io.BytesIO()
+    img.save(buf, format="PNG")
+    atomic_write_bytes(out, buf.getvalue())
     print(f"{out}: {house.id} {c.label} ({c.prior}, {c.variant}) {shelf.slot}, {len(shelf.objects)} objects, "
           f"{len(view.detected(removed))} detected" + (f", target {shown} ({next(o.description for o in shelf.objects if o.id == shown)})"
                                                        if shown else ""))
@@ -260,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.fn(args)
-    except (ConfigError, FileNotFoundError) as e:
+    except (ConfigError, FileNotFoundError, ValueError) as e:  # bad config, missing or corrupt files
         print(f"hms: error: {e}", file=sys.stderr)
         return 2
 

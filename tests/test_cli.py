@@ -48,3 +48,20 @@ def test_hms_run_selection_through_the_console_script(ci_run, runs_dir):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "materialised storage_layouts" in proc.stderr
     assert "check storage_layouts:layouts_valid: passed" in proc.stderr
+
+
+def test_bad_selection_is_named(capsys):
+    assert main(["run", "--profile", "ci", "--select", "no_such_asset"]) == 2
+    err = capsys.readouterr().err
+    assert "--select 'no_such_asset'" in err and "storage_layouts" in err
+
+
+def test_corrupt_file_gives_a_message_not_a_traceback(ci_library, capsys):
+    path = ci_library.root / "library.json"
+    good = path.read_bytes()
+    try:
+        path.write_text("{ not json")
+        assert main(["objects", "--profile", "ci"]) == 2
+        assert "is corrupt" in capsys.readouterr().err
+    finally:
+        path.write_bytes(good)

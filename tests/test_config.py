@@ -72,6 +72,7 @@ def _priors_variant(tmp_path, edit):
         (lambda c: c["kitchen_fridge"]["rooms"].update(attic=0.0), r"rooms\.attic: unknown room"),
         (lambda c: c["kitchen_fridge"].update(label="wardrobe"), r"kitchen_fridge\.label: 'wardrobe' is not a container label"),
         (lambda c: c["kitchen_fridge"]["shelves"]["upper_shelf"].update(whole=["fruit"]), r"'whole' cannot be combined"),
+        (lambda c: c["kitchen_fridge"]["shelves"]["upper_shelf"].update(left=["dairy", "dairy"]), r"listed twice"),
     ],
 )
 def test_bad_priors_are_named(profile_file, tmp_path, edit, message):

@@ -89,3 +89,13 @@ def test_missing_upstream_gives_a_clear_error(runs_dir, profile_file):
         build_layouts(profile)
     with pytest.raises(FileNotFoundError, match=r"materialise storage_layouts first"):
         build_placements(profile)
+
+
+def test_stale_upstream_is_refused(ci_run, ci_profile, profile_file):
+    """A stage never builds on shards made under other settings: after a seed change the
+    placements' upstream (layouts of the old seed) is out of date."""
+    from hms.config import load_profile
+
+    reseeded = load_profile(profile_file(name="ci", edit=lambda d: d.update(seed=99)))
+    with pytest.raises(FileNotFoundError, match=r"out of date for the current profile.*storage_layouts"):
+        build_placements(reseeded)

@@ -18,6 +18,17 @@ def test_one_model_per_category_is_held_out(ci_library, ci_profile):
     assert held == held_out_models(ci_library, ci_profile)  # seeded
 
 
+def test_variants_of_held_out_models_are_held_out(ci_library, ci_profile):
+    from dataclasses import replace
+
+    from hms.objects.library import ObjectLibrary
+
+    held = held_out_models(ci_library, ci_profile)["cups"][0]
+    copy = replace(ci_library.get(held), id="cups_recoloured_copy", variant_of=held)
+    lib = ObjectLibrary(root=ci_library.root, models=[*ci_library.models, copy])
+    assert "cups_recoloured_copy" in held_out_set(lib, ci_profile)
+
+
 def test_split_rules_hold(ci_run, ci_profile, ci_library):
     held = held_out_set(ci_library, ci_profile)
     train, test = load_dataset(ci_profile, "train"), load_dataset(ci_profile, "test")

@@ -20,20 +20,24 @@ def library_dir(profile: Profile) -> Path:
 def build_library(profile: Profile, progress: Callable[[int, int], None] | None = None) -> ObjectLibrary:
     """Write the library under ``runs/<profile>/objects/``; reuse it when its inputs are unchanged."""
     root = library_dir(profile)
-    digest = profile.digest("objects", "seed")
+    import hms
+    from hms.paths import assets_dir
+    from hms.shards import file_digest
+
+    digest = profile.digest("objects", "seed") + "|" + hms.__version__ + "|" + file_digest(assets_dir() / "categories.yaml")[:16]
     if profile.objects.source == "catalogue":
         from hms.objects.catalogue import CATALOGUE, SOURCES
-        from hms.paths import assets_dir
-        from hms.shards import file_digest
 
         digest += "|" + file_digest(assets_dir() / CATALOGUE)[:16] + file_digest(assets_dir() / SOURCES)[:16]
     stamp = root / "library.digest"
     if stamp.exists() and stamp.read_text() == digest and (root / ObjectLibrary.FILE).exists():
         return ObjectLibrary.load(root)
+    stamp.unlink(missing_ok=True)  # an interrupted rebuild must not leave a stamp that claims it is done
     categories = load_categories()
     if profile.objects.source == "procedural":
         shards = [
-            Shard("objects", cat, 0, root / "procedural" / f"{cat}.json", (), profile.digest("objects", "seed"), profile.source)
+            Shard("objects", cat, 0, root / "procedural" / f"{cat}.json", (assets_dir() / "categories.yaml",),
+                  profile.digest("objects", "seed"), profile.source)
             for cat in sorted(categories)
         ]
         run_shards(shards, _procedural_worker, profile.worker_count(), (lambda d, t, m: progress(d, t)) if progress else None)
@@ -41,7 +45,6 @@ def build_library(profile: Profile, progress: Callable[[int, int], None] | None 
         lib = ObjectLibrary(root=root, models=models)
     else:
         from hms.objects.catalogue import CATALOGUE, SOURCES, load_catalogue, load_sources, source_root
-        from hms.paths import assets_dir
 
         entries = load_catalogue()
         sources = load_sources()
@@ -51,7 +54,8 @@ def build_library(profile: Profile, progress: Callable[[int, int], None] | None 
         for name in sorted({e.source for e in entries}):
             source_root(name, sources)  # a missing package stops here, naming its install command
         shards = [
-            Shard("objects", cat, 0, root / "catalogue" / f"{cat}.json", (assets_dir() / CATALOGUE, assets_dir() / SOURCES),
+            Shard("objects", cat, 0, root / "catalogue" / f"{cat}.json",
+                  (assets_dir() / CATALOGUE, assets_dir() / SOURCES, assets_dir() / "categories.yaml"),
                   profile.digest("objects", "seed"), profile.source)
             for cat in sorted({e.category for e in entries})
         ]

@@ -8,6 +8,7 @@ near-identical poses (we merge poses whose "up" axes agree and keep the likely o
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -102,7 +103,13 @@ def write_model_meshes(mesh: trimesh.Trimesh, out_dir: Path) -> dict:
     Returns the fields of :class:`ObjectModel` that describe the geometry (paths relative to the
     library root are filled in by the caller from ``out_dir``).
     """
-    out_dir.mkdir(parents=True, exist_ok=True)
+    import tempfile
+
+    from hms.io import replace_dir
+
+    final_dir = out_dir
+    final_dir.parent.mkdir(parents=True, exist_ok=True)
+    out_dir = Path(tempfile.mkdtemp(prefix=f".{final_dir.name}.", dir=final_dir.parent))  # renamed when complete
     mesh = mesh.copy()
     if isinstance(mesh.visual, trimesh.visual.TextureVisuals) and mesh.visual.material is not None:
         mat = mesh.visual.material
@@ -120,11 +127,15 @@ def write_model_meshes(mesh: trimesh.Trimesh, out_dir: Path) -> dict:
     # trimesh writes visual.obj + material.mtl + material_0.png (texture) for textured meshes
     mesh.export(visual, include_texture=True, include_normals=True)
     hull.export(collision, include_normals=False)
-    texture = out_dir / "material_0.png"
+    has_texture = (out_dir / "material_0.png").exists()
+    for f in out_dir.iterdir():
+        os.chmod(f, 0o644)
+    os.chmod(out_dir, 0o755)
+    replace_dir(out_dir, final_dir)
     return {
-        "visual": visual,
-        "collision": collision,
-        "texture": texture if texture.exists() else None,
+        "visual": final_dir / "visual.obj",
+        "collision": final_dir / "collision.obj",
+        "texture": final_dir / "material_0.png" if has_texture else None,
         "extents": tuple(float(v) for v in mesh.extents),
         "volume": float(hull.volume),
         "stable_poses": stable_poses(hull),
