@@ -10,7 +10,6 @@ Files (see docs/DATA.md):
 
 from __future__ import annotations
 
-from dataclasses import asdict
 from functools import lru_cache
 from pathlib import Path
 
@@ -191,5 +190,3 @@ def _save_png(img: Image.Image, path: Path) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-def to_dict(house: House) -> dict:
-    return asdict(house)

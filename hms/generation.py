@@ -64,6 +64,21 @@ def _library(profile: Profile) -> ObjectLibrary:
     return _cached_library(str(root), path.stat().st_mtime)
 
 
+def _per_house(shard: Shard, fn, seconds_key: str) -> dict:
+    """The body of a house-by-house worker: read the upstream shard, run ``fn(house, library,
+    profile)`` on every house (it edits the house and returns counts), write the shard."""
+    profile = _cached_profile(shard.profile_ref)
+    library = _library(profile)
+    _, houses = read_houses(shard.inputs[0])
+    t0 = time.perf_counter()
+    stats: Counter = Counter()
+    for h in houses:
+        stats.update(fn(h, library, profile))
+    stats[seconds_key] = time.perf_counter() - t0
+    write_houses(shard.output, houses, _meta(shard, profile, shard_ranges(profile, shard.split)[shard.index]))
+    return dict(stats)
+
+
 def _meta(shard: Shard, profile: Profile, houses: range) -> dict:
     return {
         "stage": shard.stage,
@@ -164,20 +179,15 @@ def _placement_worker(shard: Shard) -> dict:
 
         _WORLD = ShelfWorld()
         atexit.register(_WORLD.close)
-    profile = _cached_profile(shard.profile_ref)
-    library = _library(profile)
-    _, houses = read_houses(shard.inputs[0])
-    t0 = time.perf_counter()
-    stats: Counter = Counter()
-    for h in houses:
-        stats.update(place_house(h, library, profile, _WORLD))
+    def settle_house(h, library, profile):
+        stats = place_house(h, library, profile, _WORLD)
         if h.split == "test":
             from hms.planting import ensure_hidden_held_out
 
             stats.update(ensure_hidden_held_out(h, library, profile, _WORLD, _renderer(profile)))
-    stats["settle_seconds"] = time.perf_counter() - t0
-    write_houses(shard.output, houses, _meta(shard, profile, shard_ranges(profile, shard.split)[shard.index]))
-    return dict(stats)
+        return stats
+
+    return _per_house(shard, settle_house, "settle_seconds")
 
 
 def build_placements(profile: Profile, progress: ProgressFn | None = None) -> StageResult:
@@ -222,16 +232,8 @@ def render_shards(profile: Profile) -> list[Shard]:
 def _render_worker(shard: Shard) -> dict:
     from hms.dataset import render_house
 
-    profile = _cached_profile(shard.profile_ref)
-    library = _library(profile)
-    _, houses = read_houses(shard.inputs[0])
-    t0 = time.perf_counter()
-    stats: Counter = Counter()
-    for h in houses:
-        stats.update(render_house(h, library, profile, _renderer(profile)))
-    stats["render_seconds"] = time.perf_counter() - t0
-    write_houses(shard.output, houses, _meta(shard, profile, shard_ranges(profile, shard.split)[shard.index]))
-    return dict(stats)
+    return _per_house(shard, lambda h, library, profile: render_house(h, library, profile, _renderer(profile)),
+                      "render_seconds")
 
 
 def build_renders(profile: Profile, progress: ProgressFn | None = None) -> StageResult:

@@ -406,9 +406,7 @@ def settle(
                 taken.append(again.slot)
                 new_active.append(again)
         active = new_active
-    else:  # pragma: no cover - the last round has nothing left to resample
-        pass
-    report.max_penetration = _deepest(world, active)
+    report.max_penetration = _deepest(world)
     report.max_drift = max((float(np.linalg.norm(pl.final_position - pl.position)) for pl in active), default=0.0)
     return active, report
 
@@ -454,8 +452,8 @@ def rebuild_test(world: ShelfWorld, geom: ShelfGeometry, library: ObjectLibrary,
             for k, b in bodies]
 
 
-def _deepest(world: ShelfWorld, placements) -> float:
-    # after the last verification the world still holds exactly the active bodies
+def _deepest(world: ShelfWorld) -> float:
+    # after the last verification the world still holds exactly the settled bodies
     deepest = 0.0
     for cp in world.client.getContactPoints():
         deepest = min(deepest, cp[8])

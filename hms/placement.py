@@ -67,14 +67,18 @@ class _ShelfPlacer:
 def place_house(house: House, library: ObjectLibrary, profile: Profile, world: ShelfWorld) -> Counter:
     """Settle all shelves of ``house`` in place (poses, settle reports); return outcome counts."""
     stats: Counter = Counter()
-    used = {o.model_id for o in house.objects()}
-    unused = {c: [m for m in ms if m.id not in used] for c, ms in library.by_category().items()}
-    g = profile.generation
+    unused = unused_models(house, library)
     for k, (_, shelf) in enumerate(house.shelves()):
         rng = house_rng(profile.seed, house.split, house.index, stage=100 + k)
         place_shelf(house, shelf, rng, library, profile, world, unused, stats)
     prune_house(house, profile, stats)
     return stats
+
+
+def unused_models(house: House, library: ObjectLibrary) -> dict[str, list]:
+    """Per category the models not yet in the house: replacements and top-ups come from here."""
+    used = {o.model_id for o in house.objects()}
+    return {c: [m for m in ms if m.id not in used] for c, ms in library.by_category().items()}
 
 
 def prune_house(house: House, profile: Profile, stats: Counter) -> None:
@@ -231,12 +235,6 @@ def _silhouette(model, scale: float) -> float:
     """Front area (width x height) of the model standing upright: how much it can hide."""
     x, _, z = model.extents
     return x * z * scale**2
-
-
-def _round_robin(categories, rounds: int = 16):
-    """(side, category) pairs in turn, so a top-up spreads over the shelf's categories."""
-    for _ in range(rounds):
-        yield from categories
 
 
 def _canonical(q: np.ndarray) -> np.ndarray:

@@ -14,7 +14,7 @@ from hms.config import Profile
 from hms.layout import house_rng
 from hms.objects.library import ObjectLibrary
 from hms.physics import ShelfWorld
-from hms.placement import place_shelf, prune_house
+from hms.placement import place_shelf, prune_house, unused_models
 from hms.scene_graph import House
 
 
@@ -45,8 +45,7 @@ def ensure_hidden_held_out(house: House, library: ObjectLibrary, profile: Profil
     if not shelves:
         stats["test_house_without_held_out"] += 1
         return stats
-    used = {o.model_id for o in house.objects()}
-    unused = {c: [m for m in ms if m.id not in used] for c, ms in library.by_category().items()}
+    unused = unused_models(house, library)
     for k in range(profile.split.plant_attempts):
         shelf = shelves[k % len(shelves)]
         cands = sorted(o.id for o in shelf.objects if o.model_id in held)

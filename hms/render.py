@@ -120,18 +120,19 @@ class ShelfLayers:
 
     def composite(self, present=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """RGB, depth and object-index image (-1 = shelf or background) of the present objects."""
-        ids = list(self.objects) if present is None else [i for i in self.objects if i in set(present)]
+        keep = None if present is None else set(present)
         rgb, depth = self.bay_rgb.copy(), self.bay_depth.copy()
         index = np.full(depth.shape, -1, dtype=np.int32)
-        order = list(self.objects)
-        for oid in ids:
+        for k, oid in enumerate(self.objects):
+            if keep is not None and oid not in keep:
+                continue
             L = self.objects[oid]
             h, w = L.depth.shape
             sl = (slice(L.y0, L.y0 + h), slice(L.x0, L.x0 + w))
             closer = L.depth < depth[sl]
             depth[sl][closer] = L.depth[closer]
             rgb[sl][closer] = L.rgb[closer]
-            index[sl][closer] = order.index(oid)
+            index[sl][closer] = k
         return rgb, depth, index
 
     def front_of(self, target: str) -> tuple[dict[str, np.ndarray], np.ndarray]:

@@ -7,7 +7,7 @@ import pytest
 
 from hms.containers import load_container_models
 from hms.paths import assets_dir
-from hms.physics import Placement, ShelfWorld, Slot, drop_one_at_a_time, propose, settle
+from hms.physics import Placement, ShelfWorld, drop_one_at_a_time, propose, settle
 from hms.placement import place_house
 
 

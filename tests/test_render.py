@@ -6,13 +6,12 @@ import numpy as np
 import pytest
 
 from hms.containers import load_container_models
-from hms.dataset import container_model, render_shelf, shelf_objects, shelf_view
+from hms.dataset import container_model, render_shelf, shelf_objects
 from hms.generation import load_houses
 from hms.observe import ShelfView, square_crop
 from hms.paths import assets_dir
 from hms.placement import shelf_geometry
 from hms.render import ShelfRenderer, shelf_camera
-from hms.scene_graph import Pose
 
 
 @pytest.fixture(scope="module")
