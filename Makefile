@@ -29,6 +29,14 @@ $(MESHES): $(STAMP)
 	    echo "need the Sweet Home 3D models: run 'sudo apt-get install sweethome3d-furniture' and retry"; exit 1; \
 	  fi; \
 	fi
+	@# pymeshlab (decimation of the scans) loads the system's libGL
+	@if ! $(BIN)/python -c "import pymeshlab" 2>/dev/null; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    (apt-get install -y -qq libgl1 || (apt-get update -qq && apt-get install -y -qq libgl1)) >/dev/null; \
+	  else \
+	    echo "pymeshlab cannot load: run 'sudo apt-get install libgl1' (or your system's libGL) and retry"; exit 1; \
+	  fi; \
+	fi
 	touch $(MESHES)
 
 meshes: $(MESHES)

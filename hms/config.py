@@ -45,6 +45,9 @@ class ObjectsConfig(_Strict):
     source: Literal["procedural", "catalogue"] = "procedural"
     #: procedural source: distinct models generated per category
     variants_per_category: Pos = 8
+    #: catalogue source: visual meshes above this many triangles are decimated on import, texture
+    #: coordinates kept (scans ship 14-29k; rendering time grows with triangles, see OBJECTS.md)
+    max_visual_faces: Annotated[int, Field(ge=200, le=1_000_000)] = 4000
 
 
 class GenerationConfig(_Strict):
@@ -129,6 +132,10 @@ class RenderConfig(_Strict):
     #: stay exact, ~0.01% of pixels differ slightly in colour at texel boundaries. false = full
     #: frames, composites equal real renders exactly
     windowed_layers: bool = True
+    #: models each render process keeps loaded, invisible, between shelves (loading a scanned
+    #: mesh costs more than rendering it; ~6 MB of memory each for the scans). 0 = load every
+    #: object again into a fresh world for its layer. Images are the same either way.
+    cached_models: Annotated[int, Field(ge=0, le=100000)] = 400
     crop_size: Annotated[int, Field(ge=8, le=512)] = 64
     crop_scale: Annotated[float, Field(ge=1.0, le=4.0)] = 1.2  # crop side / larger bbox side
     #: stored previews are the render upscaled this much (hms show-shelf draws larger ones)
@@ -178,6 +185,8 @@ class Profile(_Strict):
     def digest(self, *sections: str) -> str:
         """Stable hash of the named sections (all when none), for shard reuse decisions."""
         data = self.model_dump(mode="json")
+        for section, key in SPEED_ONLY:  # settings that change how fast, never what is made
+            data[section].pop(key, None)
         if sections:
             data = {k: data[k] for k in sections}
         blob = json.dumps(data, sort_keys=True).encode()
@@ -187,6 +196,10 @@ class Profile(_Strict):
         import os
 
         return self.workers or max(1, os.cpu_count() or 1)
+
+
+#: (section, key) of settings that do not change any output, left out of shard digests
+SPEED_ONLY = {("render", "cached_models")}
 
 
 def profiles_dir() -> Path:

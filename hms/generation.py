@@ -212,14 +212,15 @@ def _renderer(profile: Profile):
     """The process's renderer, made again when the render settings change."""
     global _RENDERER
     r = profile.render
-    if _RENDERER is None or (_RENDERER.shadows, _RENDERER.windowed) != (r.shadows, r.windowed_layers):
+    if _RENDERER is None or (_RENDERER.shadows, _RENDERER.windowed, _RENDERER.cached_models) != (
+            r.shadows, r.windowed_layers, r.cached_models):
         import atexit
 
         from hms.render import ShelfRenderer
 
         if _RENDERER is not None:
             _RENDERER.close()
-        _RENDERER = ShelfRenderer(shadows=r.shadows, windowed=r.windowed_layers)
+        _RENDERER = ShelfRenderer(shadows=r.shadows, windowed=r.windowed_layers, cached_models=r.cached_models)
         atexit.register(_RENDERER.close)
     return _RENDERER
 

@@ -13,6 +13,7 @@ middle, and frames the opening (interior plus the carcass around it) tightly.
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -160,36 +161,122 @@ class ShelfLayers:
         return fronts, bay
 
 
-class ShelfRenderer:
-    """A pybullet DIRECT client that renders shelves; reuse one per process."""
+class ModelStage:
+    """One pybullet world per process that keeps every model it has rendered loaded, invisible.
 
-    def __init__(self, shadows: bool = False, windowed: bool = True) -> None:
+    Loading a mesh into pybullet costs 12-30 ms for a scanned model every time (pybullet caches
+    the OBJ parse, not the conversion into TinyRenderer's buffers): more than rendering it. Here
+    each model is loaded once, at scale 1, and kept with alpha 0, which TinyRenderer skips (272
+    hidden models add nothing measurable to a render). An object of scale s at position p is
+    shown by moving its body to p / s and rendering with the view matrix times diag(s, s, s, 1):
+    the image of the scaled mesh (masks and colours equal, depth within one float ulp; tested).
+    Least recently used models are removed beyond ``capacity``.
+    """
+
+    def __init__(self, capacity: int) -> None:
         from hms.physics import bullet_client
 
         self.p, self.client = bullet_client()
-        self.shadows = shadows
-        self.windowed = windowed  # render each object alone in its own pixel window only
+        self.capacity = capacity
+        self._bodies: OrderedDict[str, tuple[int, list[tuple[int, list[float]]]]] = OrderedDict()
+        self._shown: tuple[int, list] | None = None  # the visible body and its shapes
+        self._bay: list[int] = []
 
     def close(self) -> None:
         if self.client._client >= 0:
             self.p.disconnect(physicsClientId=self.client._client)
             self.client._client = -1
 
-    def _shoot(self, cam: Camera, segmentation: bool = False, window=None):
+    def _body(self, library: ObjectLibrary, model_id: str) -> tuple[int, list[tuple[int, list[float]]]]:
+        path = library.path(library.get(model_id).visual_mesh)
+        key = f"{path}@{path.stat().st_mtime_ns}"  # the file, not the id: libraries differ
+        if key in self._bodies:
+            self._bodies.move_to_end(key)
+            return self._bodies[key]
+        c = self.client
+        vis = c.createVisualShape(self.p.GEOM_MESH, fileName=str(path))
+        body = c.createMultiBody(0, -1, vis)
+        shapes = [(k, list(d[7])) for k, d in enumerate(c.getVisualShapeData(body))]
+        for k, rgba in shapes:
+            c.changeVisualShape(body, -1, shapeIndex=k, rgbaColor=[*rgba[:3], 0.0])
+        self._bodies[key] = (body, shapes)
+        while len(self._bodies) > self.capacity:
+            _, (old, _) = self._bodies.popitem(last=False)
+            c.removeBody(old)
+        return body, shapes
+
+    def _set_alpha(self, body: int, shapes, visible: bool) -> None:
+        for k, rgba in shapes:
+            self.client.changeVisualShape(body, -1, shapeIndex=k, rgbaColor=rgba if visible else [*rgba[:3], 0.0])
+
+    def hide_all(self) -> None:
+        if self._shown is not None:
+            self._set_alpha(*self._shown, False)
+            self._shown = None
+
+    def show_only(self, library: ObjectLibrary, model_id: str, scale: float, position, orientation, cam: "Camera") -> list[float]:
+        """Make one object the only visible one; returns the view matrix to render it with."""
+        self.hide_all()
+        body, shapes = self._body(library, model_id)
+        self.client.resetBasePositionAndOrientation(body, [float(v) / scale for v in position], list(orientation))
+        self._set_alpha(body, shapes, True)
+        self._shown = (body, shapes)
+        V = np.asarray(cam.view, dtype=np.float64).reshape(4, 4).T @ np.diag([scale, scale, scale, 1.0])
+        return [float(v) for v in V.T.reshape(-1)]
+
+    def build_bay(self, geom: ShelfGeometry, colours: ContainerModel | None) -> None:
+        self.remove_bay()
+        self.hide_all()
+        self._bay = build_shelf_bay(self.p, geom, colours, client=self.client._client, visual=True)
+
+    def remove_bay(self) -> None:
+        for b in self._bay:
+            self.client.removeBody(b)
+        self._bay = []
+
+
+class ShelfRenderer:
+    """A pybullet DIRECT client that renders shelves; reuse one per process."""
+
+    def __init__(self, shadows: bool = False, windowed: bool = True, cached_models: int = 0) -> None:
+        from hms.physics import bullet_client
+
+        self.p, self.client = bullet_client()
+        self.shadows = shadows
+        self.windowed = windowed  # render each object alone in its own pixel window only
+        self.cached_models = cached_models
+        # layers come from a ModelStage that keeps models loaded; 0 = a fresh world per object
+        self.stage = ModelStage(cached_models) if cached_models > 0 else None
+
+    def close(self) -> None:
+        if self.stage is not None:
+            self.stage.close()
+        if self.client._client >= 0:
+            self.p.disconnect(physicsClientId=self.client._client)
+            self.client._client = -1
+
+    def _shoot(self, cam: Camera, segmentation: bool = False, window=None, client=None, view=None):
         flags = 0 if segmentation else self.p.ER_NO_SEGMENTATION_MASK
         if window is None:
             width, height, proj = cam.width, cam.height, cam.projection
         else:
             x0, y0, width, height = window
             proj = cam.window_projection(x0, y0, width, height)
-        w, h, rgb, zbuf, seg = self.client.getCameraImage(
-            width, height, cam.view, proj, shadow=int(self.shadows),
+        w, h, rgb, zbuf, seg = (client or self.client).getCameraImage(
+            width, height, view or cam.view, proj, shadow=int(self.shadows),
             lightDirection=LIGHT_DIRECTION, renderer=self.p.ER_TINY_RENDERER, flags=flags,
         )
         rgb = np.asarray(rgb, dtype=np.uint8).reshape(h, w, 4)[..., :3]
         zbuf = np.asarray(zbuf, dtype=np.float32).reshape(h, w)
         seg = np.asarray(seg, dtype=np.int32).reshape(h, w) if segmentation else None
         return rgb, zbuf, seg
+
+    def _shoot_alone(self, cam: Camera, window, client=None, view=None):
+        """(window, rgb, zbuf) of one object: its pixel window only, or the full frame."""
+        if not self.windowed:
+            window = None
+        got = self._shoot(cam, window=window, client=client, view=view)
+        return (window or (0, 0, cam.width, cam.height)), got[0], got[1]
 
     def _window(self, cam: Camera, library: ObjectLibrary, model_id: str, scale: float, position, orientation):
         """The pixel window (x0, y0, w, h) an object can cover, from its hull, with a margin."""
@@ -215,22 +302,30 @@ class ShelfRenderer:
     def render_layers(self, geom: ShelfGeometry, colours: ContainerModel | None, objects, library: ObjectLibrary,
                       cam: Camera) -> ShelfLayers:
         """``objects``: (id, model_id, scale, position, orientation) in the shelf frame."""
-        c = self.client
-        # each object alone in an otherwise empty world, then the bay alone. (A fresh world per
-        # object: TinyRenderer processes every body's triangles in every render, even out of view.)
         alone = {}
-        for oid, mid, sc, pos, orn in objects:
-            c.resetSimulation()
-            self._add_object(library, mid, sc, pos, orn)
-            if self.windowed:
+        if self.stage is not None:  # each object the only visible one in a world of loaded models
+            s = self.stage
+            for oid, mid, sc, pos, orn in objects:
                 window = self._window(cam, library, mid, sc, pos, orn)
                 if window is not None:
-                    alone[oid] = (window, *self._shoot(cam, window=window)[:2])
-            else:
-                alone[oid] = ((0, 0, cam.width, cam.height), *self._shoot(cam)[:2])
-        c.resetSimulation()
-        build_shelf_bay(self.p, geom, colours, client=c._client, visual=True)
-        bay_rgb, bay_z, _ = self._shoot(cam)
+                    view = s.show_only(library, mid, sc, pos, orn, cam)
+                    alone[oid] = self._shoot_alone(cam, window, client=s.client, view=view)
+            s.build_bay(geom, colours)
+            bay_rgb, bay_z, _ = self._shoot(cam, client=s.client)
+            s.remove_bay()
+        else:
+            # each object alone in an otherwise empty world, then the bay alone. (A fresh world
+            # per object: TinyRenderer processes every visible body's triangles in every render.)
+            c = self.client
+            for oid, mid, sc, pos, orn in objects:
+                c.resetSimulation()
+                self._add_object(library, mid, sc, pos, orn)
+                window = self._window(cam, library, mid, sc, pos, orn)
+                if window is not None:
+                    alone[oid] = self._shoot_alone(cam, window)
+            c.resetSimulation()
+            build_shelf_bay(self.p, geom, colours, client=c._client, visual=True)
+            bay_rgb, bay_z, _ = self._shoot(cam)
         layers = ShelfLayers(cam, bay_rgb, linear_depth(bay_z).astype(np.float32))
         for oid, _, _, _, _ in objects:
             if oid not in alone:  # outside the view (should not happen for objects on the shelf)

@@ -16,7 +16,7 @@ from hms.render import ShelfRenderer, shelf_camera
 
 @pytest.fixture(scope="module")
 def renderer():
-    r = ShelfRenderer()
+    r = ShelfRenderer(cached_models=64)  # as the pipeline renders: models kept loaded between shelves
     yield r
     r.close()
 
@@ -68,6 +68,34 @@ def test_windowed_composite_matches_real_render(ci_run, ci_profile, ci_library, 
             assert ids_match == 1.0, (s.id, keep)
             worst_rgb = min(worst_rgb, rgb_match)
     assert worst_rgb >= 0.999
+
+
+def test_cached_models_give_the_layers_of_fresh_worlds(ci_run, ci_profile, ci_library):
+    """Models kept loaded (invisible, scale moved into the view matrix) render the layers that
+    loading each object into a fresh world gives: same windows and masks, colours equal at
+    >= 99.9% of pixels (float rounding at a few texel edges) -- also once the models are
+    cached, moved to other shelves, and evicted beyond the stage's capacity."""
+    fresh, cached = ShelfRenderer(), ShelfRenderer(cached_models=3)
+    try:
+        shelves = [cs for h in load_houses(ci_profile, "placements", "train")[:2] for cs in h.shelves()][:6]
+        equal = total = 0
+        for c, s in shelves * 2:  # the second pass finds (some) models already loaded
+            a = render_shelf(fresh, ci_profile, c, s, ci_library)
+            b = render_shelf(cached, ci_profile, c, s, ci_library)
+            assert (a.bay_rgb == b.bay_rgb).all() and (a.bay_depth == b.bay_depth).all()
+            assert list(a.objects) == list(b.objects)
+            for oid, la in a.objects.items():
+                lb = b.objects[oid]
+                assert (la.y0, la.x0, la.depth.shape) == (lb.y0, lb.x0, lb.depth.shape), oid
+                assert (la.mask == lb.mask).all(), oid
+                np.testing.assert_allclose(la.depth[la.mask], lb.depth[lb.mask], atol=1e-5)
+                equal += int((la.rgb == lb.rgb).all(axis=-1)[la.mask].sum())
+                total += la.pixels
+        assert len(cached.stage._bodies) == 3  # least recently used models were removed
+        assert total > 0 and equal / total >= 0.999, equal / total
+    finally:
+        fresh.close()
+        cached.close()
 
 
 def test_shadows_break_exactness(ci_run, ci_profile, ci_library):

@@ -108,7 +108,7 @@ def _catalogue_worker(shard: Shard) -> dict:
         if e.category != shard.split:
             continue
         try:
-            models.append(import_entry(e, root, sources, label, profile.seed))
+            models.append(import_entry(e, root, sources, label, profile.seed, profile.objects.max_visual_faces))
         except ConfigError:
             raise
         except Exception as err:  # an unreadable mesh

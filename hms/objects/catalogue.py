@@ -36,14 +36,13 @@ from PIL import Image
 
 from hms.config import ConfigError, load_yaml
 from hms.objects.library import ObjectModel
-from hms.objects.mesh_tools import import_model
+from hms.objects.mesh_tools import MAX_VISUAL_FACES, decimate_textured, import_model
 from hms.objects.procedural import COLOURS, generate_model
 from hms.paths import assets_dir
 
 CATALOGUE = "objects/catalogue.csv"
 SOURCES = "objects/sources.yaml"
 COLUMNS = ["id", "category", "description", "source", "locator", "up", "size_cm", "variant_of", "colour", "optional", "notes"]
-MAX_FACES = 30000  # heavier meshes are decimated (TinyRenderer's cost grows with triangles)
 
 
 class MissingSource(ConfigError):
@@ -209,8 +208,9 @@ def _fit_error(ext: np.ndarray, size: np.ndarray) -> float:
     return float(np.abs(np.sort(ext[:2]) * s - np.sort(size[:2])).sum() / size.sum())
 
 
-def normalise(mesh: trimesh.Trimesh, entry: Entry) -> trimesh.Trimesh:
-    """Z-up, uniformly scaled to the catalogue size (metres), decimated if heavy, coloured if bare."""
+def normalise(mesh: trimesh.Trimesh, entry: Entry, max_faces: int = MAX_VISUAL_FACES) -> trimesh.Trimesh:
+    """Z-up, uniformly scaled to the catalogue size (metres), decimated to ``max_faces`` with its
+    texture coordinates kept, coloured if bare."""
     size = np.array(entry.size_cm) / 100.0
     up = entry.up
     if up == "auto":
@@ -222,18 +222,10 @@ def normalise(mesh: trimesh.Trimesh, entry: Entry) -> trimesh.Trimesh:
     model = np.array([*np.sort(ext[:2]), ext[2]])
     target = np.array([*np.sort(size[:2]), size[2]])
     mesh.apply_scale(float(model @ target / (model @ model)))
-    if len(mesh.faces) > MAX_FACES:
-        mesh = _decimate(mesh)
+    mesh = decimate_textured(mesh, max_faces)
     if not isinstance(mesh.visual, trimesh.visual.TextureVisuals) or getattr(mesh.visual.material, "image", None) is None:
         mesh = _paint(mesh, entry)
     return mesh
-
-
-def _decimate(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
-    try:
-        return mesh.simplify_quadric_decimation(face_count=MAX_FACES)
-    except Exception:  # decimation needs an optional package; a heavy mesh still works, only slower
-        return mesh
 
 
 def _paint(mesh: trimesh.Trimesh, entry: Entry) -> trimesh.Trimesh:
@@ -256,7 +248,8 @@ def _colour(entry: Entry) -> tuple[int, int, int]:
     return COLOURS["grey"]
 
 
-def import_entry(entry: Entry, out_root: Path, sources: dict, class_label: str, seed: int) -> ObjectModel:
+def import_entry(entry: Entry, out_root: Path, sources: dict, class_label: str, seed: int,
+                 max_faces: int = MAX_VISUAL_FACES) -> ObjectModel:
     """One catalogue entry -> library files under ``out_root/<source>/<id>/``."""
     if entry.source == "procedural":
         m = generate_model(entry.category, int(entry.locator), seed, out_root, class_label)
@@ -264,7 +257,7 @@ def import_entry(entry: Entry, out_root: Path, sources: dict, class_label: str, 
     reader = READERS.get(entry.source)
     if reader is None:
         raise ConfigError(f"{entry.id}: no reader for source {entry.source!r}")
-    mesh = normalise(reader(entry, source_root(entry.source, sources)), entry)
+    mesh = normalise(reader(entry, source_root(entry.source, sources)), entry, max_faces)
     return import_model(mesh, out_root, Path(entry.source) / entry.id, id=entry.id, category=entry.category,
                         class_label=class_label, description=entry.description, source=entry.source,
                         licence=licence_of(entry, sources), procedural=False, variant_of=entry.variant_of,

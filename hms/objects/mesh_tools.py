@@ -18,6 +18,7 @@ from PIL import Image
 from hms.objects.library import ObjectModel, StablePose
 
 MAX_HULL_FACES = 300
+MAX_VISUAL_FACES = 4000  # default budget of visual triangles (ObjectsConfig.max_visual_faces)
 MAX_TEXTURE = 512  # px; scanned models ship 2048^2 textures, far more than a 320x240 render uses
 
 
@@ -95,6 +96,53 @@ def simple_hull(mesh: trimesh.Trimesh, max_faces: int = MAX_HULL_FACES) -> trime
         except Exception:  # no decimation backend: keep the full hull
             pass
     return hull
+
+
+def decimate_textured(mesh: trimesh.Trimesh, max_faces: int) -> trimesh.Trimesh:
+    """``mesh`` with at most ``max_faces`` triangles, texture coordinates kept (MeshLab's
+    texture-aware quadric edge collapse, through pymeshlab).
+
+    Scans ship 14-29k triangles; a shelf camera sees each object 20-90 px tall, and TinyRenderer's
+    time grows with triangles (a 29k-face can renders in 13 ms, at 3000 faces in 2 ms, with the
+    same mask and a mean colour difference of 2/255). Vertices are welded first (trimesh splits
+    them at every texture seam) so that the collapse sees one surface; the result is split
+    again per distinct (vertex, uv) pair, the form OBJ files and pybullet need.
+    """
+    if len(mesh.faces) <= max_faces:
+        return mesh
+    try:
+        import pymeshlab
+    except ImportError as e:  # a dependency of the real-mesh sources only
+        from hms.config import ConfigError
+
+        raise ConfigError("decimating real meshes needs pymeshlab, one of the real-mesh packages: "
+                          "run `pip install -e '.[meshes]'` (or `make meshes`)") from e
+    import tempfile
+
+    visual = mesh.visual
+    with tempfile.TemporaryDirectory(prefix="hms-decimate-") as tmp:  # MeshLab needs a textured file
+        path = Path(tmp) / "mesh.obj"
+        uv = getattr(visual, "uv", None)
+        if uv is None or len(uv) != len(mesh.vertices):
+            uv = np.full((len(mesh.vertices), 2), 0.5)
+        stand_in = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)  # 1-px texture: fast to write
+        stand_in.visual = trimesh.visual.TextureVisuals(uv=uv, image=Image.new("RGB", (1, 1)))
+        stand_in.export(path, include_texture=True, include_normals=False)
+        ms = pymeshlab.MeshSet()
+        ms.load_new_mesh(str(path))
+    ms.meshing_remove_duplicate_vertices()  # exact duplicates only
+    ms.meshing_decimation_quadric_edge_collapse_with_texture(
+        targetfacenum=int(max_faces), qualitythr=0.5, preserveboundary=True, optimalplacement=True,
+        preservenormal=True, planarquadric=True)
+    m = ms.current_mesh()
+    v, f = m.vertex_matrix(), m.face_matrix()
+    wuv = m.wedge_tex_coord_matrix().reshape(-1, 2)
+    corners = np.c_[f.reshape(-1), np.round(wuv * 2**20)]  # one output vertex per (vertex, uv)
+    _, first, inverse = np.unique(corners, axis=0, return_index=True, return_inverse=True)
+    out = trimesh.Trimesh(v[f.reshape(-1)[first]], inverse.reshape(-1, 3), process=False)
+    material = getattr(visual, "material", None)
+    out.visual = trimesh.visual.TextureVisuals(uv=wuv[first], material=material)
+    return out
 
 
 def write_model_meshes(mesh: trimesh.Trimesh, out_dir: Path) -> dict:
