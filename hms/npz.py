@@ -27,7 +27,7 @@ def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> int:
             info = zipfile.ZipInfo(f"{name}.npy", date_time=_EPOCH)
             info.compress_type = zipfile.ZIP_DEFLATED
             info.external_attr = 0o644 << 16
-            z.writestr(info, member.getvalue(), compresslevel=6)
+            z.writestr(info, member.getvalue(), compresslevel=3)  # half the time of 6, 9% larger
     data = buf.getvalue()
     atomic_write_bytes(path, data)
     return len(data)

@@ -177,12 +177,13 @@ def propose(
         cy, sy = math.cos(yaw), math.sin(yaw)
         R = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]]) @ pose_mats[k]
         v = verts @ R.T
-        lo, hi = v.min(axis=0), v.max(axis=0)
-        flat = stackable and model.stable_poses[k].upright and _flat_top(v, lo, hi)
-        return R, lo, hi, flat
+        return R, v, v.min(axis=0), v.max(axis=0), k
+
+    def flat_top(v, lo, hi, k) -> bool:  # only asked of accepted poses: a 2D hull each time
+        return stackable and model.stable_poses[k].upright and _flat_top(v, lo, hi)
 
     for _ in range(cfg.place_attempts):
-        R, lo, hi, flat = draw_pose()
+        R, v, lo, hi, k = draw_pose()
         if hi[2] - lo[2] > geom.clearance - 0.005:
             continue  # too tall for this shelf in this pose
         x_min, x_max = xr[0] - lo[0], xr[1] - hi[0]
@@ -199,15 +200,15 @@ def propose(
             continue
         pos = np.array([x, y, -lo[2] + cfg.rest_clearance])
         h = float(hi[2] - lo[2])
-        return R, pos, Slot(fp, h + cfg.rest_clearance, model.category, flat), h
+        return R, pos, Slot(fp, h + cfg.rest_clearance, model.category, flat_top(v, lo, hi, k)), h
     if not stackable or centre is not None:
         return None
     supports = [s for s in taken if s.flat_top and not s.occupied and s.category == model.category
                 and s.level < gen.max_pile]
     for _ in range(cfg.place_attempts if supports else 0):
         sup = supports[int(rng.integers(len(supports)))]
-        R, lo, hi, flat = draw_pose()
-        if not flat or sup.top + hi[2] - lo[2] > geom.clearance - 0.005:
+        R, v, lo, hi, k = draw_pose()
+        if sup.top + hi[2] - lo[2] > geom.clearance - 0.005 or not flat_top(v, lo, hi, k):
             continue
         a0, a1, b0, b1 = sup.footprint
         # centre over the middle half of the one below: may overhang, but its weight is supported

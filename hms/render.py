@@ -180,7 +180,6 @@ class ModelStage:
         self.capacity = capacity
         self._bodies: OrderedDict[str, tuple[int, list[tuple[int, list[float]]]]] = OrderedDict()
         self._shown: tuple[int, list] | None = None  # the visible body and its shapes
-        self._bay: list[int] = []
 
     def close(self) -> None:
         if self.client._client >= 0:
@@ -224,16 +223,6 @@ class ModelStage:
         V = np.asarray(cam.view, dtype=np.float64).reshape(4, 4).T @ np.diag([scale, scale, scale, 1.0])
         return [float(v) for v in V.T.reshape(-1)]
 
-    def build_bay(self, geom: ShelfGeometry, colours: ContainerModel | None) -> None:
-        self.remove_bay()
-        self.hide_all()
-        self._bay = build_shelf_bay(self.p, geom, colours, client=self.client._client, visual=True)
-
-    def remove_bay(self) -> None:
-        for b in self._bay:
-            self.client.removeBody(b)
-        self._bay = []
-
 
 class ShelfRenderer:
     """A pybullet DIRECT client that renders shelves; reuse one per process."""
@@ -247,6 +236,9 @@ class ShelfRenderer:
         self.cached_models = cached_models
         # layers come from a ModelStage that keeps models loaded; 0 = a fresh world per object
         self.stage = ModelStage(cached_models) if cached_models > 0 else None
+        # empty-bay images by (geometry, colours, camera): a house has ~15 shelves but only a few
+        # dozen distinct bays exist (27 in the quick profile's 841 shelves), each 15 ms to render
+        self._bays: OrderedDict[tuple, tuple[np.ndarray, np.ndarray]] = OrderedDict()
 
     def close(self) -> None:
         if self.stage is not None:
@@ -270,6 +262,22 @@ class ShelfRenderer:
         zbuf = np.asarray(zbuf, dtype=np.float32).reshape(h, w)
         seg = np.asarray(seg, dtype=np.int32).reshape(h, w) if segmentation else None
         return rgb, zbuf, seg
+
+    def _bay(self, geom: ShelfGeometry, colours: ContainerModel | None, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
+        """The empty bay's RGB and depth (metres), rendered once per distinct bay and camera."""
+        key = (geom, colours, cam)
+        if key in self._bays:
+            self._bays.move_to_end(key)
+        else:
+            c = self.client
+            c.resetSimulation()
+            build_shelf_bay(self.p, geom, colours, client=c._client, visual=True)
+            rgb, zbuf, _ = self._shoot(cam)
+            self._bays[key] = (rgb, linear_depth(zbuf).astype(np.float32))
+            while len(self._bays) > 64:
+                self._bays.popitem(last=False)
+        rgb, depth = self._bays[key]
+        return rgb.copy(), depth.copy()
 
     def _shoot_alone(self, cam: Camera, window, client=None, view=None):
         """(window, rgb, zbuf) of one object: its pixel window only, or the full frame."""
@@ -310,12 +318,9 @@ class ShelfRenderer:
                 if window is not None:
                     view = s.show_only(library, mid, sc, pos, orn, cam)
                     alone[oid] = self._shoot_alone(cam, window, client=s.client, view=view)
-            s.build_bay(geom, colours)
-            bay_rgb, bay_z, _ = self._shoot(cam, client=s.client)
-            s.remove_bay()
         else:
-            # each object alone in an otherwise empty world, then the bay alone. (A fresh world
-            # per object: TinyRenderer processes every visible body's triangles in every render.)
+            # each object alone in an otherwise empty world (TinyRenderer processes every
+            # visible body's triangles in every render, even out of view)
             c = self.client
             for oid, mid, sc, pos, orn in objects:
                 c.resetSimulation()
@@ -323,10 +328,8 @@ class ShelfRenderer:
                 window = self._window(cam, library, mid, sc, pos, orn)
                 if window is not None:
                     alone[oid] = self._shoot_alone(cam, window)
-            c.resetSimulation()
-            build_shelf_bay(self.p, geom, colours, client=c._client, visual=True)
-            bay_rgb, bay_z, _ = self._shoot(cam)
-        layers = ShelfLayers(cam, bay_rgb, linear_depth(bay_z).astype(np.float32))
+        bay_rgb, bay_depth = self._bay(geom, colours, cam)
+        layers = ShelfLayers(cam, bay_rgb, bay_depth)
         for oid, _, _, _, _ in objects:
             if oid not in alone:  # outside the view (should not happen for objects on the shelf)
                 layers.objects[oid] = ObjectLayer(0, 0, np.zeros((0, 0, 3), np.uint8), np.zeros((0, 0), np.float32))

@@ -159,15 +159,19 @@ def to_jsonable(obj) -> dict:
     return _round(asdict(obj))
 
 
-def dumps(data) -> str:
-    """Canonical JSON: sorted keys, rounded floats, trailing newline."""
-    return json.dumps(_round(data), sort_keys=True, indent=1) + "\n"
+def dumps(data, indent: int | None = 1) -> str:
+    """Canonical JSON: sorted keys, rounded floats, trailing newline. ``indent=None`` writes one
+    line with json's C encoder (~10x faster than indenting, which is pure Python): for the
+    stages' shard files, read by programs; the per-scene-graph files stay indented."""
+    if indent is None:
+        return json.dumps(_round(data), sort_keys=True, separators=(",", ":")) + "\n"
+    return json.dumps(_round(data), sort_keys=True, indent=indent) + "\n"
 
 
 def write_houses(path: Path, houses: list[House], meta: dict) -> None:
     from hms.io import atomic_write_text
 
-    atomic_write_text(path, dumps({"meta": meta, "houses": [asdict(h) for h in houses]}))
+    atomic_write_text(path, dumps({"meta": meta, "houses": [asdict(h) for h in houses]}, indent=None))
 
 
 def read_houses(path: Path) -> tuple[dict, list[House]]:
