@@ -1,6 +1,6 @@
 """Benchmarks of the generation stages, each against its slow reference in the same process.
 
-    python benchmarks/generation.py [--only settle|render] [--shelves 30] [--profile ci]
+    python benchmarks/generation.py [--only settle|render|layers] [--shelves 30] [--profile ci]
 
 Settling: settled 15-object shelves per second.
 Both methods get the same shelves (same models, stable poses and footprints), in the same
@@ -17,9 +17,15 @@ start and after each removal, removing the front-most detected object each time 
 is empty. Same settled 15-object shelves for both:
 
 - ours: render every object alone and the empty shelf once, then composite each state from the
-  depth layers (visibility, detections and crops from the composite);
+  depth layers (visibility, detections and crops from the composite); as the pipeline runs it
+  (models kept loaded between shelves, empty bays rendered once per distinct bay) and with each
+  object loaded into a fresh world instead;
 - reference: render every object alone once (for the pixel counts visibility needs), then
   re-render the scene with TinyRenderer after each removal.
+
+Layers (``--only layers``, not in the default run): the profile's own placed shelves rendered
+as layers in steady state (after a warm-up pass over the same shelves, as deep into a long run
+every model has been seen), models kept loaded vs each object loaded into a fresh world.
 
 Prints Markdown tables for docs/BENCHMARKS.md.
 """
@@ -111,8 +117,11 @@ def bench_render(args, profile, library, geom) -> None:
     det = profile.detector
     cam = shelf_camera(geom, r.width, r.height, r.fov)
     world, renderer = ShelfWorld(), ShelfRenderer()
+    # ours as the pipeline runs it (models kept loaded between shelves), and without that cache
+    ours = {"cached": ShelfRenderer(cached_models=r.cached_models), "fresh": ShelfRenderer(cached_models=0)}
     rng = np.random.default_rng(args.seed + 1)
-    t_ours = t_ref = 0.0
+    t = {"cached": 0.0, "fresh": 0.0}
+    t_ref = 0.0
     states = crops_ours = crops_ref = 0
     mismatches = 0
     for _ in range(args.shelves):
@@ -120,24 +129,25 @@ def bench_render(args, profile, library, geom) -> None:
         objs = [(pl.key, pl.model.id, pl.scale, tuple(pl.final_position), tuple(pl.final_orientation)) for pl in settled]
 
         # ours: layers once, then composites
-        t0 = time.perf_counter()
-        layers = renderer.render_layers(geom, None, objs, library, cam)
-        view = ShelfView(layers, det.min_visible, det.occluder_min_fraction)
-        removed: set[str] = set()
-        seq_ours = []
-        while len(removed) < len(objs):
-            rgb, depth, _ = layers.composite([o[0] for o in objs if o[0] not in removed])
-            detected = view.detected(frozenset(removed))
-            for oid in detected:
-                square_crop(rgb, view.visible_bbox(oid, frozenset(removed)), r.crop_size, r.crop_scale)
-                crops_ours += 1
-            states += 1
-            if not detected:
-                break
-            front = min(detected, key=lambda i: float(layers.objects[i].depth.min()))
-            seq_ours.append(front)
-            removed.add(front)
-        t_ours += time.perf_counter() - t0
+        for name, rend in ours.items():
+            t0 = time.perf_counter()
+            layers = rend.render_layers(geom, None, objs, library, cam)
+            view = ShelfView(layers, det.min_visible, det.occluder_min_fraction)
+            removed: set[str] = set()
+            seq_ours = []
+            while len(removed) < len(objs):
+                rgb, depth, _ = layers.composite([o[0] for o in objs if o[0] not in removed])
+                detected = view.detected(frozenset(removed))
+                for oid in detected:
+                    square_crop(rgb, view.visible_bbox(oid, frozenset(removed)), r.crop_size, r.crop_scale)
+                    crops_ours += name == "cached"
+                states += name == "cached"
+                if not detected:
+                    break
+                front = min(detected, key=lambda i: float(layers.objects[i].depth.min()))
+                seq_ours.append(front)
+                removed.add(front)
+            t[name] += time.perf_counter() - t0
 
         # reference: alone renders for pixel counts, then a real render per state
         t0 = time.perf_counter()
@@ -166,14 +176,52 @@ def bench_render(args, profile, library, geom) -> None:
         mismatches += seq_ours != seq_ref
     world.close()
     renderer.close()
+    for rend in ours.values():
+        rend.close()
+    t_ours = t["cached"]
     n = args.shelves
     print(f"# rendering benchmark, {machine()}, profile {profile.name}, {n} settled shelves x 15 objects, "
           f"{r.width}x{r.height}, {states / n:.1f} states per shelf, 1 process\n")
     print("| method | shelves/s | ms/shelf | ms/state | crops |")
     print("| --- | ---: | ---: | ---: | ---: |")
     print(f"| depth layers + composites (ours) | {n / t_ours:.2f} | {1000 * t_ours / n:.1f} | {1000 * t_ours / states:.2f} | {crops_ours} |")
+    tf = t["fresh"]
+    print(f"| ours, each object loaded into a fresh world (`cached_models: 0`) | {n / tf:.2f} | {1000 * tf / n:.1f} | {1000 * tf / states:.2f} | {crops_ours} |")
     print(f"| re-render after each removal (reference) | {n / t_ref:.2f} | {1000 * t_ref / n:.1f} | {1000 * t_ref / states:.2f} | {crops_ref} |")
-    print(f"\nspeed-up: {t_ref / t_ours:.2f}x; removal sequences that differ between the two: {mismatches}/{n}")
+    print(f"\nspeed-up: {t_ref / t_ours:.2f}x over the reference, {tf / t_ours:.2f}x from keeping models loaded; "
+          f"removal sequences that differ between ours and the reference: {mismatches}/{n}")
+
+
+def bench_layers(args, profile, library) -> None:
+    """Layers of the profile's own placed shelves, in steady state (every model seen before, as in
+    a long run): models kept loaded vs each object loaded into a fresh world."""
+    from hms.dataset import render_shelf
+    from hms.generation import load_houses
+    from hms.render import ShelfRenderer
+
+    houses = load_houses(profile, "placements", "train")  # materialise object_placements first
+    shelves = [(c, s) for h in houses for c, s in h.shelves()][: args.shelves]
+    ways = {"cached": ShelfRenderer(cached_models=profile.render.cached_models), "fresh": ShelfRenderer(cached_models=0)}
+    for r in ways.values():  # warm up: pybullet's OBJ parse cache, the model stage, the bay cache
+        for c, s in shelves:
+            render_shelf(r, profile, c, s, library)
+    t = dict.fromkeys(ways, 0.0)
+    for c, s in shelves:
+        for name, r in ways.items():
+            t0 = time.perf_counter()
+            render_shelf(r, profile, c, s, library)
+            t[name] += time.perf_counter() - t0
+    for r in ways.values():
+        r.close()
+    n = len(shelves)
+    objects = sum(len(s.objects) for _, s in shelves)
+    print(f"# layers benchmark, {machine()}, profile {profile.name}, {n} placed shelves ({objects / n:.1f} objects "
+          f"each), warm, 1 process\n")
+    print("| method | ms/shelf |")
+    print("| --- | ---: |")
+    print(f"| models kept loaded (`cached_models: {profile.render.cached_models}`) | {1000 * t['cached'] / n:.1f} |")
+    print(f"| each object loaded into a fresh world (`cached_models: 0`) | {1000 * t['fresh'] / n:.1f} |")
+    print(f"\nspeed-up from keeping models loaded: {t['fresh'] / t['cached']:.2f}x")
 
 
 def main() -> None:
@@ -181,7 +229,8 @@ def main() -> None:
     ap.add_argument("--shelves", type=int, default=30)
     ap.add_argument("--profile", default="ci", help="profile whose object library is used (built if missing)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--only", choices=["settle", "render"], default=None)
+    ap.add_argument("--only", choices=["settle", "render", "layers"], default=None,
+                    help="layers: the profile's placed shelves (materialise object_placements first)")
     args = ap.parse_args()
 
     profile = load_profile(args.profile)
@@ -192,6 +241,8 @@ def main() -> None:
         print()
     if args.only in (None, "render"):
         bench_render(args, profile, library, geom)
+    if args.only == "layers":
+        bench_layers(args, profile, library)
 
 
 if __name__ == "__main__":

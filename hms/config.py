@@ -133,8 +133,9 @@ class RenderConfig(_Strict):
     #: frames, composites equal real renders exactly
     windowed_layers: bool = True
     #: models each render process keeps loaded, invisible, between shelves (loading a scanned
-    #: mesh costs more than rendering it; ~6 MB of memory each for the scans). 0 = load every
-    #: object again into a fresh world for its layer. Images are the same either way.
+    #: mesh costs more than rendering it; ~2 MB of memory per decimated scan). 0 = load every
+    #: object into a fresh world for its layer (with windowed_layers false, composites then
+    #: equal real renders exactly); > 0: object masks the same, ~0.01% of pixels differ in colour
     cached_models: Annotated[int, Field(ge=0, le=100000)] = 400
     crop_size: Annotated[int, Field(ge=8, le=512)] = 64
     crop_scale: Annotated[float, Field(ge=1.0, le=4.0)] = 1.2  # crop side / larger bbox side
@@ -185,8 +186,9 @@ class Profile(_Strict):
     def digest(self, *sections: str) -> str:
         """Stable hash of the named sections (all when none), for shard reuse decisions."""
         data = self.model_dump(mode="json")
-        for section, key in SPEED_ONLY:  # settings that change how fast, never what is made
-            data[section].pop(key, None)
+        # how many models a render process keeps loaded changes only speed; whether it keeps any
+        # changes a few pixels (the scale goes into the view matrix): only that is digested
+        data["render"]["cached_models"] = data["render"]["cached_models"] > 0
         if sections:
             data = {k: data[k] for k in sections}
         blob = json.dumps(data, sort_keys=True).encode()
@@ -196,10 +198,6 @@ class Profile(_Strict):
         import os
 
         return self.workers or max(1, os.cpu_count() or 1)
-
-
-#: (section, key) of settings that do not change any output, left out of shard digests
-SPEED_ONLY = {("render", "cached_models")}
 
 
 def profiles_dir() -> Path:

@@ -169,8 +169,9 @@ class ModelStage:
     each model is loaded once, at scale 1, and kept with alpha 0, which TinyRenderer skips (272
     hidden models add nothing measurable to a render). An object of scale s at position p is
     shown by moving its body to p / s and rendering with the view matrix times diag(s, s, s, 1):
-    the image of the scaled mesh (masks and colours equal, depth within one float ulp; tested).
-    Least recently used models are removed beyond ``capacity``.
+    the image of the mesh loaded with that scale, up to float rounding (over the quick library's
+    272 models: every mask equal, ~0.01% of pixels a colour level or two off, depth within 5e-6
+    m; tested against fresh worlds). Least recently used models are removed beyond ``capacity``.
     """
 
     def __init__(self, capacity: int) -> None:

@@ -95,3 +95,16 @@ def test_train_and_test_priors_differ(ci_profile):
 def test_category_without_models_is_reported(ci_library):
     with pytest.raises(ConfigError, match=r"categor.*unicorns.*no object models"):
         ci_library.check_covers({"fruit", "unicorns"}, "priors of test")
+
+
+def test_model_cache_size_is_not_in_the_digest_but_its_use_is(profile_file):
+    """How many models a render process keeps loaded changes only speed; whether it keeps any
+    changes a few pixels' colours (see test_render), so that re-renders."""
+    def render_digest(n):
+        path = profile_file(edit=lambda d: d.setdefault("render", {}).update(cached_models=n))
+        return load_profile(path).digest("render")
+
+    assert render_digest(400) == render_digest(50)
+    assert render_digest(400) != render_digest(0)
+    width = load_profile(profile_file(edit=lambda d: d.setdefault("render", {}).update(width=160)))
+    assert width.digest("render") != render_digest(400)

@@ -141,7 +141,9 @@ def decimate_textured(mesh: trimesh.Trimesh, max_faces: int) -> trimesh.Trimesh:
     _, first, inverse = np.unique(corners, axis=0, return_index=True, return_inverse=True)
     out = trimesh.Trimesh(v[f.reshape(-1)[first]], inverse.reshape(-1, 3), process=False)
     material = getattr(visual, "material", None)
-    out.visual = trimesh.visual.TextureVisuals(uv=wuv[first], material=material)
+    if isinstance(visual, trimesh.visual.TextureVisuals) and getattr(material, "image", None) is not None:
+        out.visual = trimesh.visual.TextureVisuals(uv=wuv[first], material=material)
+    # else: no texture to keep; left without one, so that the importer paints the model's colour
     return out
 
 
