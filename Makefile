@@ -8,6 +8,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.hms-installed
 MESHES := $(VENV)/.hms-meshes
 SH3D   := /usr/share/sweethome3d/furniture
+PYMESHLAB_OK := import pymeshlab; pymeshlab.MeshSet().meshing_decimation_quadric_edge_collapse_with_texture
 
 .PHONY: quick test dev setup meshes benchmark clean-runs
 
@@ -29,13 +30,13 @@ $(MESHES): $(STAMP)
 	    echo "need the Sweet Home 3D models: run 'sudo apt-get install sweethome3d-furniture' and retry"; exit 1; \
 	  fi; \
 	fi
-	@# pymeshlab (decimation of the scans) loads the system's libGL
-	@if ! $(BIN)/python -c "import pymeshlab" 2>/dev/null; then \
+	@# pymeshlab (decimation of the scans) needs the system's libGL and libOpenGL for its filters
+	@if ! $(BIN)/python -c "$(PYMESHLAB_OK)" 2>/dev/null; then \
 	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
-	    (apt-get install -y -qq libgl1 || (apt-get update -qq && apt-get install -y -qq libgl1)) >/dev/null; \
-	  else \
-	    echo "pymeshlab cannot load: run 'sudo apt-get install libgl1' (or your system's libGL) and retry"; exit 1; \
+	    (apt-get install -y -qq libgl1 libopengl0 || (apt-get update -qq && apt-get install -y -qq libgl1 libopengl0)) >/dev/null; \
 	  fi; \
+	  $(BIN)/python -c "$(PYMESHLAB_OK)" 2>/dev/null || { \
+	    echo "pymeshlab cannot decimate: run 'sudo apt-get install libgl1 libopengl0' (or your system's libGL and libOpenGL) and retry"; exit 1; }; \
 	fi
 	touch $(MESHES)
 

@@ -32,7 +32,7 @@ from hms.objects.mesh_tools import MAX_VISUAL_FACES
 from hms.paths import assets_dir
 from hms.render import LIGHT_DIRECTION, Camera, shelf_camera
 
-PICTURE_IDS = ("lpa_tomato_sauce", "sh3d_teddy_bear", "sh3d_fruit_bowl", "ycb_softball")
+PICTURE_IDS = ("lpa_tomato_sauce", "sh3d_teddy_bear", "sh3d_fruit_bowl", "ycb_softball", "sh3d_hamburger", "sh3d_rl_girl_fig")
 
 
 def _render(path: Path, cam: Camera, window=None):
@@ -76,6 +76,7 @@ def main() -> None:
     ap.add_argument("--max-faces", type=int, default=MAX_VISUAL_FACES)
     ap.add_argument("--limit", type=int, default=0, help="at most this many models (0 = all)")
     ap.add_argument("--picture", type=Path, default=None)
+    ap.add_argument("--ids", nargs="*", default=None, help="only these catalogue ids")
     args = ap.parse_args()
 
     sources = load_sources()
@@ -84,7 +85,7 @@ def main() -> None:
     rows, tiles = [], {}
     with tempfile.TemporaryDirectory() as tmp:
         for e in load_catalogue():
-            if e.source not in READERS or e.variant_of:
+            if e.source not in READERS or e.variant_of or (args.ids and e.id not in args.ids):
                 continue
             try:
                 raw = READERS[e.source](e, source_root(e.source, sources))
@@ -101,8 +102,11 @@ def main() -> None:
                             for z in (0, ext[2])])
             x0, y0, x1, y1 = shelf_cam.pixel_bounds(pts)
             x0, y0, x1, y1 = max(0, x0 - 3), max(0, y0 - 3), min(320, x1 + 3), min(240, y1 + 3)
-            size = float(max(ext))
-            close = Camera(320, 240, 53.0, (0.0, -1.3 * size, 0.7 * ext[2]), (0.0, 0.0, 0.5 * ext[2]))
+            # framed by the field of view, from at least 0.3 m (the near plane is at 0.05 m)
+            dist = max(0.3, 1.3 * float(max(ext)))
+            fov = float(np.degrees(2 * np.arctan(0.65 * max(ext) / dist)))
+            close = Camera(320, 240, fov, (0.0, -dist, 0.5 * ext[2] + 0.2 * dist * ext[2] / max(ext)),
+                           (0.0, 0.0, 0.5 * ext[2]))
             out = {}
             for name, mesh in (("full", full), ("small", small)):
                 d = Path(tmp) / e.id / name

@@ -129,12 +129,13 @@ def bench_render(args, profile, library, geom) -> None:
         objs = [(pl.key, pl.model.id, pl.scale, tuple(pl.final_position), tuple(pl.final_orientation)) for pl in settled]
 
         # ours: layers once, then composites
+        seqs = {}
         for name, rend in ours.items():
             t0 = time.perf_counter()
             layers = rend.render_layers(geom, None, objs, library, cam)
             view = ShelfView(layers, det.min_visible, det.occluder_min_fraction)
             removed: set[str] = set()
-            seq_ours = []
+            seq_ours = seqs[name] = []
             while len(removed) < len(objs):
                 rgb, depth, _ = layers.composite([o[0] for o in objs if o[0] not in removed])
                 detected = view.detected(frozenset(removed))
@@ -173,7 +174,7 @@ def bench_render(args, profile, library, geom) -> None:
             seq_ref.append(front)
             removed.add(front)
         t_ref += time.perf_counter() - t0
-        mismatches += seq_ours != seq_ref
+        mismatches += any(seq != seq_ref for seq in seqs.values())
     world.close()
     renderer.close()
     for rend in ours.values():

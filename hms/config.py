@@ -46,7 +46,7 @@ class ObjectsConfig(_Strict):
     #: procedural source: distinct models generated per category
     variants_per_category: Pos = 8
     #: catalogue source: visual meshes above this many triangles are decimated on import, texture
-    #: coordinates kept (scans ship 14-29k; rendering time grows with triangles, see OBJECTS.md)
+    #: coordinates kept (scans ship 14-29k; rendering time grows with triangles, see BENCHMARKS.md)
     max_visual_faces: Annotated[int, Field(ge=200, le=1_000_000)] = 4000
 
 

@@ -275,7 +275,7 @@ def _split_worker(shard: Shard) -> dict:
     from hms.scene_graph import dumps as _dumps
 
     meta = _meta(shard, profile, shard_ranges(profile, shard.split)[shard.index])
-    atomic_write_text(shard.output, _dumps({"meta": meta, "houses": entries}))
+    atomic_write_text(shard.output, _dumps({"meta": meta, "houses": entries}, indent=None))
     return dict(stats)
 
 

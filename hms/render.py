@@ -3,8 +3,10 @@
 Every object is rendered alone (RGB + depth), and the empty shelf bay once. The image of any
 subset of objects is then the per-pixel depth composite of those layers: the view after the
 agent removed some objects, visibilities, detections and crops all come without re-rendering.
-This is exact for TinyRenderer without shadows (no anti-aliasing, lighting per surface); the
-test suite holds composites against real renders of the same subsets.
+With full-frame layers, each object loaded into a fresh world and no shadows this is exact
+(no anti-aliasing, lighting per surface); the defaults (windowed layers, models kept loaded)
+keep every pixel's object id and differ in colour at ~0.01% of pixels. The test suite holds
+composites against real renders of the same subsets.
 
 The camera stands in front of the shelf's open side (-y in the shelf frame), a little above its
 middle, and frames the opening (interior plus the carcass around it) tightly.
@@ -235,8 +237,9 @@ class ShelfRenderer:
         self.shadows = shadows
         self.windowed = windowed  # render each object alone in its own pixel window only
         self.cached_models = cached_models
-        # layers come from a ModelStage that keeps models loaded; 0 = a fresh world per object
-        self.stage = ModelStage(cached_models) if cached_models > 0 else None
+        # layers come from a ModelStage that keeps models loaded; 0 = a fresh world per object.
+        # Not with shadows: TinyRenderer's shadow pass draws the hidden (alpha 0) bodies too
+        self.stage = ModelStage(cached_models) if cached_models > 0 and not shadows else None
         # empty-bay images by (geometry, colours, camera): a house has ~15 shelves but only a few
         # dozen distinct bays exist (27 in the quick profile's 841 shelves), each 15 ms to render
         self._bays: OrderedDict[tuple, tuple[np.ndarray, np.ndarray]] = OrderedDict()

@@ -83,6 +83,9 @@ def test_cached_models_give_the_layers_of_fresh_worlds(ci_run, ci_profile, ci_li
             a = render_shelf(fresh, ci_profile, c, s, ci_library)
             b = render_shelf(cached, ci_profile, c, s, ci_library)
             assert (a.bay_rgb == b.bay_rgb).all() and (a.bay_depth == b.bay_depth).all()
+            empty_rgb, empty_depth, _ = fresh.render_scene(shelf_geometry(s), container_model(ci_profile, c), [],
+                                                           ci_library, a.camera)
+            assert (b.bay_rgb == empty_rgb).all() and (b.bay_depth == empty_depth).all()  # the cached bay is right
             assert list(a.objects) == list(b.objects)
             for oid, la in a.objects.items():
                 lb = b.objects[oid]

@@ -87,7 +87,7 @@ def _procedural_worker(shard: Shard) -> dict:
     label = load_categories()[shard.split]
     models = [generate_model(shard.split, i, profile.seed, root, label) for i in range(profile.objects.variants_per_category)]
     meta = {"stage": "objects", "category": shard.split, "input_digest": shard.input_digest()}
-    atomic_write_text(shard.output, dumps({"meta": meta, "models": [asdict(m) for m in models]}))
+    atomic_write_text(shard.output, dumps({"meta": meta, "models": [asdict(m) for m in models]}, indent=None))
     return {"models": len(models)}
 
 
@@ -117,7 +117,8 @@ def _catalogue_worker(shard: Shard) -> dict:
                                  "fix it or mark it optional in assets/objects/catalogue.csv") from err
             skipped[e.id] = f"{type(err).__name__}: {err}"
     meta = {"stage": "objects", "category": shard.split, "input_digest": shard.input_digest()}
-    atomic_write_text(shard.output, dumps({"meta": meta, "models": [asdict(m) for m in models], "skipped": skipped}))
+    atomic_write_text(shard.output, dumps({"meta": meta, "models": [asdict(m) for m in models], "skipped": skipped},
+                                          indent=None))
     return {"models": len(models), "skipped": len(skipped)}
 
 

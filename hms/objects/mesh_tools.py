@@ -19,6 +19,10 @@ from hms.objects.library import ObjectModel, StablePose
 
 MAX_HULL_FACES = 300
 MAX_VISUAL_FACES = 4000  # default budget of visual triangles (ObjectsConfig.max_visual_faces)
+#: a decimation is kept when the original's surface lies on average within this share of the
+#: bounding-box diagonal of it (sampled one-sided Hausdorff distance); good decimations measure
+#: 0.05-0.1%, the ones that crumple a many-part model (a burger, a figure) 1-2.5%
+MAX_DECIMATION_ERROR = 0.0025
 MAX_TEXTURE = 512  # px; scanned models ship 2048^2 textures, far more than a 320x240 render uses
 
 
@@ -98,52 +102,111 @@ def simple_hull(mesh: trimesh.Trimesh, max_faces: int = MAX_HULL_FACES) -> trime
     return hull
 
 
+def weld_map(mesh: trimesh.Trimesh) -> np.ndarray:
+    """For each vertex, the index of its welded vertex: the same position (to 0.1 um) and a normal
+    in the same hemisphere.
+
+    Importers split vertices at every texture seam; welding them lets a decimation see one
+    surface. Double-sided models (every triangle twice, facing both ways, as many Sweet Home 3D
+    models are) keep their two sheets apart: welding those would average each vertex's normal to
+    nothing and break the shading.
+    """
+    _, group = np.unique(np.round(mesh.vertices / 1e-7).astype(np.int64), axis=0, return_inverse=True)
+    group = group.reshape(-1)
+    normals = np.asarray(mesh.vertex_normals)  # zero for unused vertices
+    order = np.lexsort((-np.linalg.norm(normals, axis=1), group))
+    firsts = order[np.r_[0, np.flatnonzero(np.diff(group[order])) + 1]]  # per position, one with a normal
+    ref = np.zeros((group.max() + 1, 3))
+    ref[group[firsts]] = normals[firsts]
+    dot = (normals * ref[group]).sum(axis=1)
+    side = np.where(dot > 0, 0, np.where(dot < 0, 1, 2))  # 2: no normal (only degenerate faces)
+    _, weld = np.unique(group * 3 + side, return_inverse=True)
+    return weld.reshape(-1)
+
+
+def _write_stand_in(path: Path, mesh: trimesh.Trimesh, uv: np.ndarray) -> None:
+    """An OBJ of the welded positions with one texture coordinate per original vertex (per face
+    corner, as OBJ allows) and a 1-px texture: what MeshLab reads to decimate with texture."""
+    import io
+
+    weld = weld_map(mesh)
+    positions = np.zeros((weld.max() + 1, 3))
+    positions[weld] = mesh.vertices
+    faces = np.asarray(mesh.faces)
+    buf = io.StringIO()
+    buf.write("mtllib stand_in.mtl\nusemtl stand_in\n")
+    np.savetxt(buf, positions, fmt="v %.9g %.9g %.9g")
+    np.savetxt(buf, uv, fmt="vt %.9g %.9g")
+    corners = np.stack([weld[faces] + 1, faces + 1], axis=-1).reshape(len(faces), 6)
+    np.savetxt(buf, corners, fmt="f %d/%d %d/%d %d/%d")
+    path.write_text(buf.getvalue())
+    (path.parent / "stand_in.mtl").write_text("newmtl stand_in\nmap_Kd stand_in.png\n")
+    Image.new("RGB", (1, 1)).save(path.parent / "stand_in.png")
+
+
 def decimate_textured(mesh: trimesh.Trimesh, max_faces: int) -> trimesh.Trimesh:
-    """``mesh`` with at most ``max_faces`` triangles, texture coordinates kept (MeshLab's
+    """``mesh`` decimated to about ``max_faces`` triangles, texture coordinates kept (MeshLab's
     texture-aware quadric edge collapse, through pymeshlab).
 
     Scans ship 14-29k triangles; a shelf camera sees each object 20-90 px tall, and TinyRenderer's
-    time grows with triangles (a 29k-face can renders in 13 ms, at 3000 faces in 2 ms, with the
-    same mask and a mean colour difference of 2/255). Vertices are welded first (trimesh splits
-    them at every texture seam) so that the collapse sees one surface; the result is split
-    again per distinct (vertex, uv) pair, the form OBJ files and pybullet need.
+    time grows with triangles (docs/BENCHMARKS.md: render times, mask IoU and colour difference
+    over every decimated model). Seams are welded first (``weld_map``) so that the collapse sees
+    one surface; the result is split again per distinct (vertex, uv) pair, the form OBJ files and
+    pybullet need. MeshLab stops early where a collapse would move an open boundary, so models
+    with many open parts may stay above the target. Each result is measured against the original
+    (``MAX_DECIMATION_ERROR``); where it crumples the model, twice and four times the budget are
+    tried, then the full mesh is kept.
     """
     if len(mesh.faces) <= max_faces:
         return mesh
+    from hms.config import ConfigError
+
     try:
         import pymeshlab
     except ImportError as e:  # a dependency of the real-mesh sources only
-        from hms.config import ConfigError
-
-        raise ConfigError("decimating real meshes needs pymeshlab, one of the real-mesh packages: "
-                          "run `pip install -e '.[meshes]'` (or `make meshes`)") from e
+        raise ConfigError(f"decimating real meshes needs pymeshlab ({e}): run `pip install -e '.[meshes]'` "
+                          "(or `make meshes`); on Debian/Ubuntu it also needs `apt-get install libgl1 libopengl0`") from e
     import tempfile
 
     visual = mesh.visual
-    with tempfile.TemporaryDirectory(prefix="hms-decimate-") as tmp:  # MeshLab needs a textured file
-        path = Path(tmp) / "mesh.obj"
-        uv = getattr(visual, "uv", None)
-        if uv is None or len(uv) != len(mesh.vertices):
-            uv = np.full((len(mesh.vertices), 2), 0.5)
-        stand_in = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)  # 1-px texture: fast to write
-        stand_in.visual = trimesh.visual.TextureVisuals(uv=uv, image=Image.new("RGB", (1, 1)))
-        stand_in.export(path, include_texture=True, include_normals=False)
-        ms = pymeshlab.MeshSet()
-        ms.load_new_mesh(str(path))
-    ms.meshing_remove_duplicate_vertices()  # exact duplicates only
-    ms.meshing_decimation_quadric_edge_collapse_with_texture(
-        targetfacenum=int(max_faces), qualitythr=0.5, preserveboundary=True, optimalplacement=True,
-        preservenormal=True, planarquadric=True)
+    material = getattr(visual, "material", None)
+    uv = getattr(visual, "uv", None)
+    textured = (isinstance(visual, trimesh.visual.TextureVisuals) and getattr(material, "image", None) is not None
+                and uv is not None and len(uv) == len(mesh.vertices))
+    if not textured:  # nothing to keep: decimated bare, and the importer paints the model's colour
+        uv = np.full((len(mesh.vertices), 2), 0.5)
+    ms = pymeshlab.MeshSet()
+    with tempfile.TemporaryDirectory(prefix="hms-decimate-") as tmp:
+        path = Path(tmp) / "stand_in.obj"
+        _write_stand_in(path, mesh, np.asarray(uv, dtype=np.float64))
+        ms.load_new_mesh(str(path))  # mesh 0: the original, kept to measure each attempt against
+    try:
+        collapse = ms.meshing_decimation_quadric_edge_collapse_with_texture
+    except AttributeError as e:  # the plugin did not load: a system library is missing
+        raise ConfigError("pymeshlab loaded without its meshing filters (a system library is missing; on "
+                          "Debian/Ubuntu: `apt-get install libgl1 libopengl0`)") from e
+    diag = ms.current_mesh().bounding_box().diagonal()
+    for target in (max_faces, 2 * max_faces, 4 * max_faces):  # a larger budget where the first crumples
+        if target >= len(mesh.faces):
+            return mesh
+        ms.set_current_mesh(0)
+        ms.generate_copy_of_current_mesh()
+        collapse(targetfacenum=int(target), qualitythr=0.5, preserveboundary=True, optimalplacement=True,
+                 preservenormal=True, planarquadric=True)
+        err = ms.get_hausdorff_distance(sampledmesh=0, targetmesh=ms.current_mesh_id(), samplevert=True,
+                                        sampleface=True, samplenum=20000)["mean"]
+        if err <= MAX_DECIMATION_ERROR * diag:
+            break
+    else:
+        return mesh  # no budget kept the shape: the full mesh, slower to render but right
     m = ms.current_mesh()
     v, f = m.vertex_matrix(), m.face_matrix()
     wuv = m.wedge_tex_coord_matrix().reshape(-1, 2)
     corners = np.c_[f.reshape(-1), np.round(wuv * 2**20)]  # one output vertex per (vertex, uv)
     _, first, inverse = np.unique(corners, axis=0, return_index=True, return_inverse=True)
     out = trimesh.Trimesh(v[f.reshape(-1)[first]], inverse.reshape(-1, 3), process=False)
-    material = getattr(visual, "material", None)
-    if isinstance(visual, trimesh.visual.TextureVisuals) and getattr(material, "image", None) is not None:
+    if textured:
         out.visual = trimesh.visual.TextureVisuals(uv=wuv[first], material=material)
-    # else: no texture to keep; left without one, so that the importer paints the model's colour
     return out
 
 
