@@ -174,6 +174,9 @@ class ModelStage:
     the image of the mesh loaded with that scale, up to float rounding (over the quick library's
     272 models: every mask equal, ~0.01% of pixels a colour level or two off, depth within 5e-6
     m; tested against fresh worlds). Least recently used models are removed beyond ``capacity``.
+    Models are keyed by file and modification time, but pybullet caches OBJ parses by file name
+    for the process's life: a mesh rewritten in place is seen by new processes only (each stage
+    spawns its workers anew).
     """
 
     def __init__(self, capacity: int) -> None:
@@ -228,7 +231,11 @@ class ModelStage:
 
 
 class ShelfRenderer:
-    """A pybullet DIRECT client that renders shelves; reuse one per process."""
+    """A pybullet DIRECT client that renders shelves; reuse one per process.
+
+    ``cached_models`` defaults to 0 here (each object in a fresh world: the exact reference the
+    tests hold composites to); the pipeline passes the profile's ``render.cached_models``.
+    """
 
     def __init__(self, shadows: bool = False, windowed: bool = True, cached_models: int = 0) -> None:
         from hms.physics import bullet_client
