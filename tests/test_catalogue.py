@@ -198,7 +198,6 @@ def test_decimation_keeps_texture_coordinates(tmp_path):
     """A textured 5120-face sphere (red top, blue bottom) decimated to 1000 faces renders with
     the same silhouette and the same colours where they are."""
     _need_decimation()
-    import pybullet as p
     from PIL import Image
 
     from hms.objects.mesh_tools import decimate_textured
@@ -221,16 +220,7 @@ def test_decimation_keeps_texture_coordinates(tmp_path):
     for name, mesh in (("full", sphere), ("small", small)):
         (tmp_path / name).mkdir()
         mesh.export(tmp_path / name / "visual.obj", include_texture=True)
-        c = p.connect(p.DIRECT)
-        try:
-            vis = p.createVisualShape(p.GEOM_MESH, fileName=str(tmp_path / name / "visual.obj"), physicsClientId=c)
-            p.createMultiBody(0, -1, vis, physicsClientId=c)
-            _, _, rgb, z, _ = p.getCameraImage(96, 96, cam.view, cam.projection, renderer=p.ER_TINY_RENDERER,
-                                               flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=c)
-        finally:
-            p.disconnect(c)
-        images.append((np.asarray(rgb, np.uint8).reshape(96, 96, 4)[..., :3].astype(int),
-                       np.asarray(z, np.float32).reshape(96, 96) < 0.9999))
+        images.append(_render_obj(tmp_path / name / "visual.obj", cam))
     (a, ma), (b, mb) = images
     assert (ma & mb).sum() / (ma | mb).sum() > 0.97
     both = ma & mb
