@@ -133,7 +133,8 @@ class RenderConfig(_Strict):
     #: frames, composites equal real renders exactly
     windowed_layers: bool = True
     #: models each render process keeps loaded, invisible, between shelves (loading a scanned
-    #: mesh costs more than rendering it; ~2 MB of memory per decimated scan). 0 = load every
+    #: mesh costs more than rendering it; a render worker holding all 272 quick/paper models peaked
+    #: at ~660 MB). 0 = load every
     #: object into a fresh world for its layer (with windowed_layers false, composites then
     #: equal real renders exactly); > 0: object masks the same, ~0.01% of pixels differ in colour
     cached_models: Annotated[int, Field(ge=0, le=100000)] = 400

@@ -166,8 +166,9 @@ class ShelfLayers:
 class ModelStage:
     """One pybullet world per process that keeps every model it has rendered loaded, invisible.
 
-    Loading a mesh into pybullet costs 12-30 ms for a scanned model every time (pybullet caches
-    the OBJ parse, not the conversion into TinyRenderer's buffers): more than rendering it. Here
+    Loading a mesh into pybullet costs every time (pybullet caches the OBJ parse, not the
+    conversion into TinyRenderer's buffers nor the texture): 12-30 ms for a full scan, ~6 ms for
+    a decimated one, more than rendering it (~2 ms). Here
     each model is loaded once, at scale 1, and kept with alpha 0, which TinyRenderer skips (272
     hidden models add nothing measurable to a render). An object of scale s at position p is
     shown by moving its body to p / s and rendering with the view matrix times diag(s, s, s, 1):

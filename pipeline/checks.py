@@ -24,6 +24,15 @@ def _result(problems: list[str], summary: dict) -> AssetCheckResult:
     )
 
 
+def _per_split(check) -> AssetCheckResult:
+    """``check(split) -> (problems, summary)`` over both splits, problems pooled, summaries by split."""
+    problems, summary = [], {}
+    for split in SPLITS:
+        p, summary[split] = check(split)
+        problems += p
+    return _result(problems, summary)
+
+
 @asset_check(asset="object_library", description="Every prior category has models (real-mesh catalogue: all 26 "
              "categories with >= 5 distinct models, >= 150 models); every model has its files, stable poses summing "
              "to 1, and a collision mesh that pybullet loads.")
@@ -39,12 +48,7 @@ def library_complete(hms: HMSProfile) -> AssetCheckResult:
              "objects only of their shelf's categories; no model twice in a house; no empty container or room.")
 def layouts_valid(hms: HMSProfile) -> AssetCheckResult:
     profile = hms.load()
-    problems, summary = [], {}
-    for split in SPLITS:
-        p, s = check_layouts(load_houses(profile, "layouts", split), profile, split)
-        problems += p
-        summary[split] = s
-    return _result(problems, summary)
+    return _per_split(lambda split: check_layouts(load_houses(profile, "layouts", split), profile, split))
 
 
 @asset_check(asset="object_placements", description="Settled shelves rebuilt in pybullet from the stored poses: every "
@@ -52,14 +56,14 @@ def layouts_valid(hms: HMSProfile) -> AssetCheckResult:
 def placements_verified(hms: HMSProfile) -> AssetCheckResult:
     profile = hms.load()
     library = load_library(profile)
-    problems, summary = [], {}
-    for split in SPLITS:
+
+    def check(split):
         houses = load_houses(profile, "placements", split)
         p1, s1 = check_layouts(houses, profile, split)
         p2, s2 = check_placements(houses, library, profile, max_shelves=400)
-        problems += p1 + p2
-        summary[split] = {**s1, **s2}
-    return _result(problems, summary)
+        return p1 + p2, {**s1, **s2}
+
+    return _per_split(check)
 
 
 @asset_check(asset="renders", description="Stored visibilities equal visible pixels in the layer composite / pixels "
@@ -68,12 +72,7 @@ def visibility_consistent(hms: HMSProfile) -> AssetCheckResult:
     from hms.verify import check_renders
 
     profile = hms.load()
-    problems, summary = [], {}
-    for split in SPLITS:
-        p, s = check_renders(load_houses(profile, "renders", split), profile)
-        problems += p
-        summary[split] = s
-    return _result(problems, summary)
+    return _per_split(lambda split: check_renders(load_houses(profile, "renders", split), profile))
 
 
 @asset_check(asset="dataset_split", description="Held-out objects are never training targets; every target is "

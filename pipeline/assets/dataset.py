@@ -6,6 +6,7 @@ from dagster import AssetExecutionContext, MaterializeResult, MetadataValue, ass
 
 from hms.generation import build_renders, build_split, load_dataset, stage_dir
 from hms.paths import profile_dir
+from pipeline.assets import stage_metadata
 from pipeline.progress import log_progress
 from pipeline.resources import HMSProfile
 
@@ -26,11 +27,8 @@ def renders(context: AssetExecutionContext, hms: HMSProfile) -> MaterializeResul
     result = build_renders(profile, progress=log_progress(context, "renders"))
     s = result.stats
     shelves, objects = max(1, s.get("shelves", 0)), max(1, s.get("objects", 0))
-    meta = {
-        "profile": profile.name,
-        "shards_run": len(result.ran),
-        "shards_reused": len(result.reused),
-        "seconds": round(result.seconds, 2),
+    meta = stage_metadata(profile, "renders", result)
+    meta.update({
         "shelves": int(s.get("shelves", 0)),
         "objects": int(s.get("objects", 0)),
         "detected_share": round(s.get("detected", 0) / objects, 4),
@@ -38,8 +36,7 @@ def renders(context: AssetExecutionContext, hms: HMSProfile) -> MaterializeResul
         "unreachable_objects": int(s.get("unreachable", 0)),
         "render_ms_per_shelf": round(1000 * s.get("render_seconds", 0) / shelves, 1),
         "kb_per_shelf": round(s.get("bytes", 0) / shelves / 1024, 1),
-        "path": MetadataValue.path(str(stage_dir(profile, "renders", "train").parent)),
-    }
+    })
     previews = sorted((stage_dir(profile, "renders", "train")).glob("*/s*.png"))
     if previews:
         meta["preview"] = _png_markdown(previews[0], f"{previews[0].parent.name}/{previews[0].stem}: detections boxed")
@@ -58,10 +55,8 @@ def dataset_split(context: AssetExecutionContext, hms: HMSProfile) -> Materializ
     s = result.stats
     train = load_dataset(profile, "train")
     cands = [len(h.candidate_targets or []) for h in train]
-    meta = {
-        "profile": profile.name,
-        "shards_run": len(result.ran),
-        "shards_reused": len(result.reused),
+    meta = stage_metadata(profile, "dataset", result)
+    meta.update({
         "train_graphs": len(train),
         "test_graphs": int(s.get("houses", 0)) - len(train),
         "train_candidate_targets_per_graph": MetadataValue.json(
@@ -69,5 +64,5 @@ def dataset_split(context: AssetExecutionContext, hms: HMSProfile) -> Materializ
         ),
         "test_graphs_without_target": int(s.get("without_target", 0)),
         "index": MetadataValue.path(str(profile_dir(profile.name) / "dataset" / "index.json")),
-    }
+    })
     return MaterializeResult(metadata=meta)

@@ -3,20 +3,10 @@
 
 from dagster import AssetExecutionContext, MaterializeResult, MetadataValue, asset
 
-from hms.generation import build_layouts, build_placements, stage_dir
-from hms.shards import StageResult
+from hms.generation import build_layouts, build_placements
+from pipeline.assets import stage_metadata
 from pipeline.progress import log_progress
 from pipeline.resources import HMSProfile
-
-
-def _stage_metadata(profile, stage: str, result: StageResult) -> dict:
-    return {
-        "profile": profile.name,
-        "shards_run": len(result.ran),
-        "shards_reused": len(result.reused),
-        "seconds": round(result.seconds, 2),
-        "path": MetadataValue.path(str(stage_dir(profile, stage, "train").parent)),
-    }
 
 
 def _category_table(s: dict) -> str:
@@ -40,7 +30,7 @@ def storage_layouts(context: AssetExecutionContext, hms: HMSProfile) -> Material
     result = build_layouts(profile, progress=log_progress(context, "storage_layouts"))
     s = result.stats
     houses = max(1, s.get("houses", 0))
-    meta = _stage_metadata(profile, "layouts", result)
+    meta = stage_metadata(profile, "layouts", result)
     if s:  # summed over all shards, reused ones included (their stats files)
         meta.update(
             {
@@ -67,7 +57,7 @@ def object_placements(context: AssetExecutionContext, hms: HMSProfile) -> Materi
     profile = hms.load()
     result = build_placements(profile, progress=log_progress(context, "object_placements"))
     s = result.stats
-    meta = _stage_metadata(profile, "placements", result)
+    meta = stage_metadata(profile, "placements", result)
     if s:
         shelves = max(1, s.get("shelves", 0))
         objects = max(1, s.get("objects", 0))
