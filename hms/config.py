@@ -81,6 +81,10 @@ class GenerationConfig(_Strict):
     stackable_categories: tuple[str, ...] = ("board_games", "towels", "plating", "video_games")
     #: objects per pile at most (2: one on another; taller piles creep when rebuilt from poses)
     max_pile: Annotated[int, Field(ge=1, le=4)] = 2
+    #: a shelf that physics cannot fill to the shelf minimum (real sizes: hats and pairs of shoes
+    #: on a narrow cabinet shelf) is placed again with its objects scaled by each factor in turn
+    #: before it is left out (the authors scaled object sets by 0.5-1.0); () = never
+    fit_scales: tuple[Annotated[float, Field(gt=0.0, le=1.0)], ...] = (0.85, 0.7)
 
     @model_validator(mode="after")
     def _ranges(self) -> "GenerationConfig":

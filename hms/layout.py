@@ -7,10 +7,16 @@ house index), so houses are independent of each other and of how they are sharde
    its room probabilities, and built from one of its label's parametric variants;
 2. each of its prior shelves gets its categories; per category and side a number of objects
    (``objects_per_side`` for a half shelf, ``objects_per_whole_shelf`` for a whole one), kept
-   within ``objects_per_shelf`` and within what the shelf area can hold;
-3. object models are drawn without replacement within the house, so each model occurs once;
-   a category whose models run out yields fewer objects (counted in the statistics);
-4. shelves without objects, containers without shelves and rooms without containers are dropped.
+   within ``objects_per_shelf`` and within what the shelf area can hold (``max_fill``), but never
+   below the shelf minimum: the smallest models fill up to it;
+3. object models: never twice on one shelf (as the authors' generator), but a model may occur
+   on several shelves of a house, so that a category with few models does not run out and
+   every container of the priors can be stocked. Models not yet in the house are drawn first
+   (a model repeats only once its category's models are all in the house). In test houses a
+   held-out model occurs at most once, so that a test target's description names one object;
+4. nothing is dropped here: which containers a house has follows the priors exactly (the
+   ``layouts_valid`` check tests the rates). Only physics may leave out a shelf that it
+   cannot fill to the minimum (counted in its report).
 
 Unlike the authors' generator, a category may appear in several containers of one house (the
 paper's text: the same container type in several rooms with different contents).
@@ -62,25 +68,31 @@ class LayoutStats:
         self.counts[key] += n
 
 
-def _ensure_held_out(rooms: dict, library: ObjectLibrary, profile: Profile, rng, stats: LayoutStats) -> None:
+def _ensure_held_out(rooms: dict, library: ObjectLibrary, held_ids: set[str], rng, stats: LayoutStats) -> None:
     """A test house must be able to hide a held-out object: swap one in if chance gave none."""
-    from hms.split import held_out_set
-
-    held_ids = held_out_set(library, profile)
     held: dict[str, list[str]] = {}
     for m in sorted(held_ids):
         held.setdefault(library.get(m).category, []).append(m)
-    objects = [o for cs in rooms.values() for c in cs for s in c.shelves for o in s.objects]
-    used = {o.model_id for o in objects}
-    if any(m in used for ms in held.values() for m in ms):
+    shelves = [s for cs in rooms.values() for c in cs for s in c.shelves]
+    objects = [o for s in shelves for o in s.objects]
+    if any(o.model_id in held_ids for o in objects):
         return
-    swappable = [o for o in objects if any(m not in used for m in held.get(o.category, []))]
+    swappable = [o for o in objects if held.get(o.category)]
     if not swappable:
         return
     o = swappable[int(rng.integers(len(swappable)))]
-    m = library.get(next(m for m in held[o.category] if m not in used))
+    m = library.get(held[o.category][int(rng.integers(len(held[o.category])))])
     o.model_id, o.description, o.class_label = m.id, m.description, m.class_label
     stats.add("held_out_swapped_in")
+
+
+def draw_order(rng, models: list[ObjectModel], house_uses: Counter, exclude: set[str]) -> list[ObjectModel]:
+    """Models of one category in the order a shelf takes them: those least used in the house
+    first (so a model repeats only when its category has run out), ties in random order;
+    ``exclude`` (models already on the shelf, used held-out models) never."""
+    keys = rng.random(len(models))
+    order = sorted(range(len(models)), key=lambda i: (house_uses[models[i].id], keys[i]))
+    return [models[i] for i in order if models[i].id not in exclude]
 
 
 def _counts_for_shelf(rng, shelf_cats, profile: Profile) -> list[int]:
@@ -106,12 +118,15 @@ def sample_house(
     index: int,
     stats: LayoutStats | None = None,
 ) -> House:
+    from hms.split import held_out_set
+
     g = profile.generation
     rng = house_rng(profile.seed, split, index, stage=0)
     stats = stats or LayoutStats()
-    by_cat = library.by_category()
-    # per category, a random order of its models; drawing pops from the front (no reuse in a house)
-    pools = {c: [ms[i] for i in rng.permutation(len(ms))] for c, ms in sorted(by_cat.items())}
+    by_cat = {c: sorted(ms, key=lambda m: m.id) for c, ms in sorted(library.by_category().items())}
+    # in test houses a held-out model occurs at most once: the test target must be unambiguous
+    once = held_out_set(library, profile) if split == "test" else set()
+    uses: Counter = Counter()  # model id -> objects of it in the house so far
 
     rooms: dict[str, list[Container]] = {}
     next_container = next_shelf = next_object = 0
@@ -135,42 +150,52 @@ def sample_house(
         for sp in cp.shelves:
             geom = model.shelf(sp.slot)
             counts = _counts_for_shelf(rng, sp.categories, profile)
-            objects: list[ObjectInstance] = []
+            stats.add("objects_asked", sum(counts))
+            chosen: list[tuple[str, str, ObjectModel, float]] = []  # side, category, model, scale
+            on_shelf: set[str] = set()
+            spare: list[tuple[str, str, ObjectModel]] = []  # models not taken for lack of area
             for (side, cat), n in zip(sp.categories, counts):
                 region = geom.area * (1.0 if side == "whole" else 0.5)
                 if cat in g.stackable_categories:
                     region *= 2.0  # flat objects of these categories may be piled two high
-                used_area = 0.0
-                for _ in range(n):
-                    if not pools[cat]:
-                        stats.add("category_exhausted")
+                order = draw_order(rng, by_cat.get(cat, []), uses, on_shelf | {m for m in once if uses[m]})
+                if len(order) < n:
+                    stats.add("category_short_of_models", n - len(order))
+                    stats.add(f"short_of_models/{cat}", n - len(order))
+                used_area, taken = 0.0, 0
+                for m in order:
+                    if taken >= n:
                         break
-                    m = pools[cat][0]
                     scale = float(rng.uniform(*g.scale_jitter))
                     area = expected_footprint(m, g.upright_prob, scale)
-                    if used_area + area > g.max_fill * region and len(objects) >= 1:
+                    if used_area + area > g.max_fill * region and taken >= 1:
                         stats.add("shelf_area_full")
+                        spare += [(side, cat, x) for x in order[order.index(m):]]
                         break
-                    pools[cat].pop(0)
                     used_area += area
-                    objects.append(
-                        ObjectInstance(
-                            id=f"o{next_object}",
-                            model_id=m.id,
-                            category=cat,
-                            class_label=m.class_label,
-                            description=m.description,
-                            side=side,
-                            scale=scale,
-                        )
-                    )
-                    next_object += 1
-            if len(objects) < g.objects_per_shelf[0]:
-                # cannot meet the minimum: return its models to the pools and leave the shelf out
-                stats.add("shelf_dropped_too_few_objects")
-                for o in objects:
-                    pools[o.category].insert(0, library.get(o.model_id))
-                continue
+                    taken += 1
+                    chosen.append((side, cat, m, scale))
+                    on_shelf.add(m.id)
+                    uses[m.id] += 1
+            # never below the shelf minimum: fill up with the smallest models left over
+            spare.sort(key=lambda t: (expected_footprint(t[2], g.upright_prob), t[2].id))
+            for side, cat, m in spare:
+                if len(chosen) >= g.objects_per_shelf[0]:
+                    break
+                if m.id in on_shelf or (m.id in once and uses[m.id]):
+                    continue
+                chosen.append((side, cat, m, float(rng.uniform(*g.scale_jitter))))
+                on_shelf.add(m.id)
+                uses[m.id] += 1
+                stats.add("filled_to_shelf_minimum")
+            if len(chosen) < g.objects_per_shelf[0]:
+                stats.add("shelf_below_minimum")  # the categories have too few models: check refuses
+            objects = []
+            for side, cat, m, scale in chosen:
+                objects.append(ObjectInstance(id=f"o{next_object}", model_id=m.id, category=cat,
+                                              class_label=m.class_label, description=m.description,
+                                              side=side, scale=scale))
+                next_object += 1
             container.shelves.append(
                 Shelf(
                     id=f"s{next_shelf}",
@@ -185,12 +210,9 @@ def sample_house(
                 )
             )
             next_shelf += 1
-        if container.shelves:
-            rooms.setdefault(room, []).append(container)
-        else:
-            stats.add("container_dropped_empty")
+        rooms.setdefault(room, []).append(container)
     if split == "test":
-        _ensure_held_out(rooms, library, profile, rng, stats)
+        _ensure_held_out(rooms, library, once, rng, stats)
     house = House(id=f"{split}_{index:05d}", split=split, index=index, seed=profile.seed)
     for k, label in enumerate(r for r in ROOMS if r in rooms):
         house.rooms.append(Room(id=f"r{k}", label=label, containers=rooms[label]))

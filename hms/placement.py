@@ -2,8 +2,9 @@
 
 Objects are packed largest footprint first. An object that finds no free footprint, or fails
 verification after settling, is re-placed; when its model cannot be placed at all it is replaced
-by another model of the same category not yet used in the house (smallest first), and only then
-dropped. Counts of each outcome go into the shelf's ``settle`` report.
+by another model of the same category that is not on the shelf (models not yet in the house
+first, smallest first; see :class:`ModelPool`), and only then dropped. Counts of each outcome go
+into the shelf's ``settle`` report.
 """
 
 from __future__ import annotations
@@ -26,10 +27,40 @@ def shelf_geometry(shelf: Shelf) -> ShelfGeometry:
     )
 
 
+class ModelPool:
+    """The models a shelf of one house may still take, for replacements and top-ups.
+
+    The layout rules (hms.layout): never a model twice on one shelf; a model may repeat on
+    other shelves of the house, but models not yet in the house come first (smallest footprint
+    first, so that they fit); a model in ``once`` (held-out models, in test houses) occurs at most
+    once in the house. ``uses`` counts the objects of each model in the house.
+    """
+
+    def __init__(self, house: House, library: ObjectLibrary, profile: Profile):
+        from hms.split import held_out_set
+
+        self.library, self.upright = library, profile.generation.upright_prob
+        self.once = held_out_set(library, profile) if house.split == "test" else set()
+        self.uses: Counter = Counter(o.model_id for o in house.objects())
+
+    def candidates(self, category: str, shelf: Shelf) -> list:
+        on_shelf = {o.model_id for o in shelf.objects}
+        models = [m for m in self.library.by_category().get(category, [])
+                  if m.id not in on_shelf and not (m.id in self.once and self.uses[m.id] > 0)]
+        return sorted(models, key=lambda m: (self.uses[m.id] > 0, expected_footprint(m, self.upright), m.id))
+
+    def take(self, model_id: str) -> None:
+        self.uses[model_id] += 1
+
+    def give_back(self, model_id: str) -> None:
+        self.uses[model_id] -= 1
+
+
 class _ShelfPlacer:
-    def __init__(self, profile: Profile, library: ObjectLibrary, geom: ShelfGeometry, rng, unused: dict, stats: Counter):
-        self.profile, self.library, self.geom, self.rng = profile, library, geom, rng
-        self.unused, self.stats = unused, stats
+    def __init__(self, profile: Profile, library: ObjectLibrary, geom: ShelfGeometry, shelf: Shelf, rng,
+                 pool: ModelPool, stats: Counter):
+        self.profile, self.library, self.geom, self.shelf, self.rng = profile, library, geom, shelf, rng
+        self.pool, self.stats = pool, stats
         self.instances: dict[str, ObjectInstance] = {}
 
     def _try(self, key, model, scale, side, taken, centre=None) -> Placement | None:
@@ -47,13 +78,11 @@ class _ShelfPlacer:
         pl = self._try(inst.id, self.library.get(inst.model_id), inst.scale, inst.side, taken, centre)
         if pl is not None or centre is not None:
             return pl
-        g = self.profile.generation
-        candidates = sorted(self.unused.get(inst.category, []), key=lambda m: (expected_footprint(m, g.upright_prob), m.id))
-        for m in candidates:
+        for m in self.pool.candidates(inst.category, self.shelf):
             pl = self._try(inst.id, m, inst.scale, inst.side, taken)
             if pl is not None:
-                self.unused[inst.category].remove(m)
-                self.unused[inst.category].append(self.library.get(inst.model_id))  # the old one is free again
+                self.pool.take(m.id)
+                self.pool.give_back(inst.model_id)  # the old one is free again
                 inst.model_id, inst.description, inst.class_label = m.id, m.description, m.class_label
                 self.stats["model_replaced"] += 1
                 return pl
@@ -66,19 +95,27 @@ class _ShelfPlacer:
 
 def place_house(house: House, library: ObjectLibrary, profile: Profile, world: ShelfWorld) -> Counter:
     """Settle all shelves of ``house`` in place (poses, settle reports); return outcome counts."""
+    import copy
+
     stats: Counter = Counter()
-    unused = unused_models(house, library)
+    g = profile.generation
     for k, (_, shelf) in enumerate(house.shelves()):
-        rng = house_rng(profile.seed, house.split, house.index, stage=100 + k)
-        place_shelf(house, shelf, rng, library, profile, world, unused, stats)
+        laid_out = copy.deepcopy(shelf.objects)
+        for attempt, shrink in enumerate((1.0, *g.fit_scales)):
+            if attempt:  # below the minimum: start over from the layout, every object smaller
+                shelf.objects = copy.deepcopy(laid_out)
+                stats["shelf_refit"] += 1
+                stats[f"shelf_refit_at_scale/{shrink:g}"] += 1
+            rng = house_rng(profile.seed, house.split, house.index, stage=100 + k + 10_000 * attempt)
+            tried: Counter = Counter()  # outcomes of this attempt; only the last one's are kept
+            place_shelf(house, shelf, rng, library, profile, world, ModelPool(house, library, profile), tried,
+                        shrink=shrink)
+            if len(shelf.objects) >= g.objects_per_shelf[0] or attempt == len(g.fit_scales):
+                break
+            stats["refit_steps"] += tried["steps"]
+        stats.update(tried)
     prune_house(house, profile, stats)
     return stats
-
-
-def unused_models(house: House, library: ObjectLibrary) -> dict[str, list]:
-    """Per category the models not yet in the house: replacements and top-ups come from here."""
-    used = {o.model_id for o in house.objects()}
-    return {c: [m for m in ms if m.id not in used] for c, ms in library.by_category().items()}
 
 
 def prune_house(house: House, profile: Profile, stats: Counter) -> None:
@@ -97,15 +134,19 @@ def prune_house(house: House, profile: Profile, stats: Counter) -> None:
 
 
 def place_shelf(house: House, shelf: Shelf, rng, library: ObjectLibrary, profile: Profile, world: ShelfWorld,
-                unused: dict, stats: Counter, plant: str | None = None) -> None:
+                pool: ModelPool, stats: Counter, plant: str | None = None, shrink: float = 1.0) -> None:
     """Place, settle and verify one shelf; write the settled poses and report into ``shelf``.
 
     ``plant``: an object id to hide: it goes to the back half first, the shelf's object with the
-    largest front silhouette right in front of it, then the rest as usual.
+    largest front silhouette right in front of it, then the rest as usual. ``shrink`` scales
+    every object (``generation.fit_scales``).
     """
     g = profile.generation
+    if shrink != 1.0:
+        for o in shelf.objects:
+            o.scale = round(o.scale * shrink, 6)
     geom = shelf_geometry(shelf)
-    placer = _ShelfPlacer(profile, library, geom, rng, unused, stats)
+    placer = _ShelfPlacer(profile, library, geom, shelf, rng, pool, stats)
     order = sorted(
         shelf.objects, key=lambda o: (-expected_footprint(library.get(o.model_id), g.upright_prob, o.scale), o.id)
     )
@@ -141,29 +182,31 @@ def place_shelf(house: House, shelf: Shelf, rng, library: ObjectLibrary, profile
         taken.append(pl.slot)
     stats["objects"] += len(shelf.objects)
     stats["no_free_footprint"] += len(not_placed)
-    # top up to the shelf minimum with unused models of the shelf's categories (smallest first);
-    # place() swaps in the next smallest when one does not fit
+    # top up to the shelf minimum with models of the shelf's categories not on it (see ModelPool);
+    # place() swaps in the next candidate when one does not fit
     next_id = 1 + max((int(o.id[1:]) for o in house.objects()), default=-1)
     full = set()
     while len(placements) < g.objects_per_shelf[0] and len(full) < len(shelf.categories):
         for side, cat in shelf.categories:
             if len(placements) >= g.objects_per_shelf[0] or (side, cat) in full:
                 continue
-            pool = sorted(unused.get(cat, []), key=lambda m: (expected_footprint(m, g.upright_prob), m.id))
-            if not pool:
+            cands = pool.candidates(cat, shelf)
+            if not cands:
                 full.add((side, cat))
                 continue
-            m = pool[0]
-            unused[cat].remove(m)
+            m = cands[0]
+            pool.take(m.id)
             inst = ObjectInstance(id=f"o{next_id}", model_id=m.id, category=cat, class_label=m.class_label,
-                                  description=m.description, side=side, scale=float(rng.uniform(*g.scale_jitter)))
+                                  description=m.description, side=side,
+                                  scale=round(float(rng.uniform(*g.scale_jitter)) * shrink, 6))
             placer.instances[inst.id] = inst
+            shelf.objects.append(inst)  # on the shelf while placed: no candidate repeats its model
             pl = placer.place(inst, taken)
             if pl is None:
-                unused[cat].append(m)
+                shelf.objects.remove(inst)
+                pool.give_back(inst.model_id)
                 full.add((side, cat))
                 continue
-            shelf.objects.append(inst)
             placements.append(pl)
             taken.append(pl.slot)
             next_id += 1
@@ -184,8 +227,8 @@ def place_shelf(house: House, shelf: Shelf, rng, library: ObjectLibrary, profile
     stats["steps"] += report.steps
     final = {pl.key: pl for pl in settled}
     for o in shelf.objects:  # what did not make it frees its model for replacements and top-ups
-        if o.id not in final and all(m.id != o.model_id for m in unused.setdefault(o.category, [])):
-            unused[o.category].append(library.get(o.model_id))
+        if o.id not in final:
+            pool.give_back(o.model_id)
     shelf.objects = [o for o in shelf.objects if o.id in final]
     for o in shelf.objects:
         pl = final[o.id]
@@ -196,13 +239,15 @@ def place_shelf(house: House, shelf: Shelf, rng, library: ObjectLibrary, profile
     if unstable:
         for o in shelf.objects:
             if o.id in unstable:
-                unused.setdefault(o.category, []).append(library.get(o.model_id))
+                pool.give_back(o.model_id)
         shelf.objects = [o for o in shelf.objects if o.id not in unstable]
         report.dropped += sorted(unstable)
         stats["dropped_unstable_when_rebuilt"] += len(unstable)
         stats["dropped"] += len(unstable)
     rep = report.as_dict()
     rep["not_placed"] = not_placed
+    if shrink != 1.0:
+        rep["scaled_to_fit"] = shrink
     if plant is not None:
         rep["planted"] = plant
     shelf.settle = rep

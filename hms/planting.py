@@ -1,4 +1,5 @@
-"""Make sure every test house can be searched: it must hide at least one held-out object.
+"""Make sure every test house can be searched: it must hide at least one held-out object that a
+removal sequence can uncover (held-out models occur at most once in a test house: hms.layout).
 
 Chance usually does it (about a quarter of all objects start hidden). When it does not, one
 shelf holding a held-out object is placed again with that object at the back and the shelf's
@@ -14,12 +15,13 @@ from hms.config import Profile
 from hms.layout import house_rng
 from hms.objects.library import ObjectLibrary
 from hms.physics import ShelfWorld
-from hms.placement import place_shelf, prune_house, unused_models
+from hms.placement import ModelPool, place_shelf, prune_house
 from hms.scene_graph import House
 
 
 def hidden_held_out(house: House, library: ObjectLibrary, profile: Profile, renderer, held: set[str], shelves=None) -> list[str]:
-    """Ids of held-out objects that start below the detector's threshold."""
+    """Ids of held-out objects that start below the detector's threshold and can be found (a
+    feasible removal sequence exists): the test target is drawn among them."""
     from hms.dataset import render_shelf, shelf_view
 
     out = []
@@ -30,7 +32,7 @@ def hidden_held_out(house: House, library: ObjectLibrary, profile: Profile, rend
         if not ids:
             continue
         view = shelf_view(profile, render_shelf(renderer, profile, c, s, library))
-        out += [i for i in ids if view.visibility(i) < profile.detector.min_visible]
+        out += [i for i in ids if view.visibility(i) < profile.detector.min_visible and view.minimal_removals(i) is not None]
     return out
 
 
@@ -45,7 +47,7 @@ def ensure_hidden_held_out(house: House, library: ObjectLibrary, profile: Profil
     if not shelves:
         stats["test_house_without_held_out"] += 1
         return stats
-    unused = unused_models(house, library)
+    pool = ModelPool(house, library, profile)
     for k in range(profile.split.plant_attempts):
         shelf = shelves[k % len(shelves)]
         cands = sorted(o.id for o in shelf.objects if o.model_id in held)
@@ -53,7 +55,7 @@ def ensure_hidden_held_out(house: House, library: ObjectLibrary, profile: Profil
             continue
         rng = house_rng(profile.seed, house.split, house.index, stage=300 + k)
         target = cands[int(rng.integers(len(cands)))]
-        place_shelf(house, shelf, rng, library, profile, world, unused, stats, plant=target)
+        place_shelf(house, shelf, rng, library, profile, world, pool, stats, plant=target)
         stats["plant_attempts"] += 1
         if (len(shelf.objects) >= profile.generation.objects_per_shelf[0]
                 and hidden_held_out(house, library, profile, renderer, held, shelves={shelf.id})):

@@ -44,11 +44,23 @@ def library_complete(hms: HMSProfile) -> AssetCheckResult:
                                   min_models=150 if real else 1))
 
 
+def _layout_rules(profile, houses, split, library):
+    """check_layouts with the split's priors (presence and rooms) and, in test houses, the
+    held-out models (at most once a house)."""
+    from hms.split import held_out_set
+
+    return check_layouts(houses, profile, split, priors=load_priors(profile, split),
+                         held_out=held_out_set(library, profile))
+
+
 @asset_check(asset="storage_layouts", description="House counts per split; 1-2 categories and 4-15 objects per shelf; "
-             "objects only of their shelf's categories; no model twice in a house; no empty container or room.")
+             "objects only of their shelf's categories; no model twice on a shelf, a held-out model at most once in a "
+             "test house; no empty container or room; container presence and rooms as the priors say (binomial and "
+             "chi-square tests, p >= 0.001; 95% intervals in the summary).")
 def layouts_valid(hms: HMSProfile) -> AssetCheckResult:
     profile = hms.load()
-    return _per_split(lambda split: check_layouts(load_houses(profile, "layouts", split), profile, split))
+    library = load_library(profile)
+    return _per_split(lambda split: _layout_rules(profile, load_houses(profile, "layouts", split), split, library))
 
 
 @asset_check(asset="object_placements", description="Settled shelves rebuilt in pybullet from the stored poses: every "
@@ -59,7 +71,7 @@ def placements_verified(hms: HMSProfile) -> AssetCheckResult:
 
     def check(split):
         houses = load_houses(profile, "placements", split)
-        p1, s1 = check_layouts(houses, profile, split)
+        p1, s1 = _layout_rules(profile, houses, split, library)
         p2, s2 = check_placements(houses, library, profile, max_shelves=400)
         return p1 + p2, {**s1, **s2}
 
@@ -76,7 +88,8 @@ def visibility_consistent(hms: HMSProfile) -> AssetCheckResult:
 
 
 @asset_check(asset="dataset_split", description="Held-out objects are never training targets; every target is "
-             "hidden at the start; every test graph names a hidden held-out target.")
+             "hidden at the start, can be uncovered by a feasible removal sequence and is the only object of its "
+             "model and description in its house; every test graph names such a held-out target.")
 def split_rules(hms: HMSProfile) -> AssetCheckResult:
     from hms.generation import load_dataset
     from hms.split import held_out_set

@@ -31,7 +31,7 @@ def test_invariants_hold_over_many_houses(ci_profile, ci_library):
                 assert 1 <= len({cat for _, cat in s.categories}) <= 2
                 assert 4 <= len(s.objects) <= 15
                 assert c.volume == c.size[0] * c.size[1] * c.size[2]
-        assert summary["objects_per_shelf"][0] >= 4
+        assert summary["objects_per_shelf"]["min"] >= 4
 
 
 def test_houses_look_like_the_papers(ci_profile, ci_library):
@@ -68,3 +68,98 @@ def test_scene_graph_round_trips_through_json(ci_profile, ci_library):
     (h,), _ = _sample(ci_profile, ci_library, "train", 1)
     again = House.from_dict(json.loads(dumps(to_jsonable(h))))
     assert dumps(to_jsonable(again)) == dumps(to_jsonable(h))
+
+
+def _with(profile, split, n):
+    return profile.model_copy(update={"generation": profile.generation.model_copy(update={f"{split}_graphs": n})})
+
+
+def test_container_presence_and_rooms_follow_the_priors(ci_profile, ci_library):
+    """Layouts drop nothing: every container's presence rate and its rooms pass the binomial
+    and chi-square tests against the priors over many houses (the issue found rates far off)."""
+    for split in ("train", "test"):
+        houses, stats = _sample(ci_profile, ci_library, split, 300)
+        priors = load_priors(ci_profile, split)
+        problems, summary = check_layouts(houses, _with(ci_profile, split, 300), split, priors=priors)
+        assert problems == [], problems[:5]
+        fid = summary["priors"]
+        always = [k for k, v in fid.items() if v["prior"] == 1.0]
+        assert always and all(fid[k]["present"] == 300 for k in always)
+        # about 1 in 20 containers may fall outside its 95% interval by chance; far more would not
+        assert len(summary["containers_outside_ci95"]) <= max(2, len(fid) // 8)
+        assert "container_dropped_empty" not in stats.counts and "shelf_dropped_too_few_objects" not in stats.counts
+
+
+def test_prior_check_fails_when_containers_go_missing_or_move(ci_profile, ci_library):
+    houses, _ = _sample(ci_profile, ci_library, "train", 200)
+    priors = load_priors(ci_profile, "train")
+    always = next(cp.name for cp in priors.containers if cp.absent_prob == 0.0)
+    # drop that container from a third of the houses (what exhausted categories did before)
+    for h in houses[::3]:
+        for r in h.rooms:
+            r.containers = [c for c in r.containers if c.prior != always]
+        h.rooms = [r for r in h.rooms if r.containers]
+    problems, _ = check_layouts(houses, _with(ci_profile, "train", 200), "train", priors=priors)
+    assert any(always in p and "present in" in p for p in problems), problems[:3]
+    # move every container of a multi-room prior into one of its rooms
+    houses, _ = _sample(ci_profile, ci_library, "train", 200)
+    cp = next(cp for cp in priors.containers if len(cp.rooms) >= 2 and min(p for _, p in cp.rooms) >= 0.2)
+    room = cp.rooms[0][0]
+    for h in houses:
+        for r in h.rooms:
+            moved = [c for c in r.containers if c.prior == cp.name]
+            if moved and r.label != room:
+                r.containers = [c for c in r.containers if c.prior != cp.name]
+                target = next((x for x in h.rooms if x.label == room), None)
+                if target is None:
+                    from hms.scene_graph import Room
+
+                    target = Room(id=f"r{len(h.rooms)}", label=room)
+                    h.rooms.append(target)
+                target.containers += moved
+    problems, _ = check_layouts(houses, _with(ci_profile, "train", 200), "train", priors=priors)
+    assert any(cp.name in p and "chi-square" in p for p in problems), problems[:3]
+
+
+def test_models_never_twice_on_a_shelf_but_may_repeat_in_a_house(ci_profile, ci_library):
+    from hms.split import held_out_set
+
+    held = held_out_set(ci_library, ci_profile)
+    repeated = 0
+    for split in ("train", "test"):
+        houses, _ = _sample(ci_profile, ci_library, split, 40)
+        for h in houses:
+            uses = Counter(o.model_id for o in h.objects())
+            repeated += sum(1 for n in uses.values() if n > 1)
+            for _, s in h.shelves():
+                assert len({o.model_id for o in s.objects}) == len(s.objects)
+            if split == "test":
+                assert all(uses[m] <= 1 for m in held), h.id
+            # a model repeats only once its category's models are all in the house (in test houses a
+            # held-out model may be swapped in afterwards, freeing another)
+            for m, n in uses.items():
+                if n > 1 and split == "train":
+                    cat = ci_library.get(m).category
+                    assert all(uses[x.id] >= 1 for x in ci_library.by_category()[cat]), (h.id, m)
+    assert repeated > 0  # the ci library (6 models a category) runs out in some houses
+
+
+def test_layout_check_refuses_a_model_twice_on_a_shelf_and_a_repeated_held_out_model(ci_profile, ci_library):
+    from hms.split import held_out_set
+
+    held = held_out_set(ci_library, ci_profile)
+    houses, _ = _sample(ci_profile, ci_library, "test", 2)
+    prof = _with(ci_profile, "test", 2)
+    assert check_layouts(houses, prof, "test", held_out=held)[0] == []
+    _, shelf = next(iter(houses[0].shelves()))
+    a, b = shelf.objects[0], shelf.objects[1]
+    b.model_id = a.model_id
+    problems, _ = check_layouts(houses, prof, "test", held_out=held)
+    assert any("on one shelf" in p for p in problems), problems
+    houses, _ = _sample(ci_profile, ci_library, "test", 2)
+    h = houses[0]
+    held_obj = next(o for o in h.objects() if o.model_id in held)
+    other = next(o for _, s in h.shelves() for o in s.objects if all(x.model_id != held_obj.model_id for x in s.objects))
+    other.model_id = held_obj.model_id
+    problems, _ = check_layouts(houses, prof, "test", held_out=held)
+    assert any("held-out model" in p for p in problems), problems

@@ -3,10 +3,31 @@
 
 from dagster import AssetExecutionContext, MaterializeResult, MetadataValue, asset
 
-from hms.generation import build_layouts, build_placements
+from hms.generation import SPLITS, build_layouts, build_placements, load_houses
 from pipeline.assets import stage_metadata
 from pipeline.progress import log_progress
 from pipeline.resources import HMSProfile
+
+
+def _fidelity(profile, stage: str) -> dict:
+    """How the stage's houses follow the priors: presence and rooms per container, objects per
+    shelf against the paper's (hms.verify.prior_fidelity)."""
+    from hms.priors import load_priors
+    from hms.verify import PAPER_OBJECTS_PER_SHELF, fidelity_markdown, prior_fidelity
+
+    fid, per_shelf = {}, []
+    for split in SPLITS:
+        houses = load_houses(profile, stage, split)
+        if houses:
+            fid[split] = prior_fidelity(houses, load_priors(profile, split))
+            per_shelf += [len(s.objects) for h in houses for _, s in h.shelves()]
+    outside = sorted(f"{sp}/{k}" for sp, f in fid.items() for k, v in f.items() if not v.get("within_ci95", True))
+    meta = {"priors_fidelity": MetadataValue.md(fidelity_markdown(fid)),
+            "containers_outside_ci95": MetadataValue.json(outside)}
+    if per_shelf:
+        meta["objects_per_shelf_mean"] = round(sum(per_shelf) / len(per_shelf), 2)
+        meta["objects_per_shelf_paper"] = PAPER_OBJECTS_PER_SHELF
+    return meta
 
 
 def _category_table(s: dict) -> str:
@@ -42,8 +63,10 @@ def storage_layouts(context: AssetExecutionContext, hms: HMSProfile) -> Material
                 "sampling_events": MetadataValue.json(
                     {k: int(v) for k, v in sorted(s.items()) if k not in ("houses", "rooms", "containers", "shelves", "objects")}
                 ),
+                "objects_asked_per_shelf": round(s.get("objects_asked", 0) / max(1, s.get("shelves", 0)), 2),
             }
         )
+    meta.update(_fidelity(profile, "layouts"))
     return MaterializeResult(metadata=meta)
 
 
@@ -73,6 +96,9 @@ def object_placements(context: AssetExecutionContext, hms: HMSProfile) -> Materi
                 "outcomes": MetadataValue.json({k: int(v) for k, v in sorted(s.items())
                                                 if k != "settle_seconds" and not k.startswith("category/")}),
                 "per_category": MetadataValue.md(_category_table(s)),
+                "shelves_refit_smaller": int(s.get("shelf_refit", 0)),
+                "shelves_dropped_below_minimum": int(s.get("shelves_dropped_below_minimum", 0)),
             }
         )
+    meta.update(_fidelity(profile, "placements"))
     return MaterializeResult(metadata=meta)
