@@ -134,6 +134,52 @@ def draw_detections(layers: ShelfLayers, view: ShelfView, labels: dict[str, str]
 
 # --- the renders stage -------------------------------------------------------------------------
 
+#: bins (pixels) of the objects' visible heights that the renders stage counts (the crops are
+#: ``render.crop_size`` square, so a detected object under that height is an upsampled crop)
+HEIGHT_BINS = (0, 16, 32, 48, 64, 96, 128)
+
+
+def height_bin(px: float) -> str:
+    """The bin name of a visible height in pixels: ``"32-48"``, ..., ``"128+"``."""
+    for lo, hi in zip(HEIGHT_BINS, HEIGHT_BINS[1:]):
+        if px < hi:
+            return f"{lo}-{hi}"
+    return f"{HEIGHT_BINS[-1]}+"
+
+
+HEIGHT_BIN_NAMES = tuple(height_bin(lo) for lo in HEIGHT_BINS)
+
+
+def visible_height_px(bbox, image_height: int) -> int:
+    """Height in pixels of the box of an object's visible pixels (0 when none is visible)."""
+    return 0 if bbox is None else int(round(bbox[3] * image_height))
+
+
+def height_histogram(stats: dict, key: str = "visible_height_px") -> dict[str, int]:
+    """Counts per bin from (summed) stage stats: ``key`` = ``visible_height_px`` (detected
+    objects) or ``visible_height_px_all`` (all objects); empty if the stats have no such keys."""
+    if not any(f"{key}/{b}" in stats for b in HEIGHT_BIN_NAMES):
+        return {}
+    return {b: int(stats.get(f"{key}/{b}", 0)) for b in HEIGHT_BIN_NAMES}
+
+
+def histogram_quantile(hist: dict[str, int], q: float) -> float | None:
+    """The ``q`` quantile of a height histogram, linear within its bin; the open top bin gives
+    its lower edge (read ">= 128"). None for an empty histogram."""
+    total = sum(hist.values())
+    if total == 0:
+        return None
+    want, seen = q * total, 0
+    edges = list(HEIGHT_BINS) + [None]
+    for k, b in enumerate(HEIGHT_BIN_NAMES):
+        n = hist.get(b, 0)
+        if n and seen + n >= want:
+            lo, hi = edges[k], edges[k + 1]
+            return float(lo) if hi is None else lo + (hi - lo) * (want - seen) / n
+        seen += n
+    return float(HEIGHT_BINS[-1])
+
+
 def render_dir(profile: Profile, split: str) -> Path:
     return profile_dir(profile.name) / "renders" / split
 
@@ -142,6 +188,8 @@ def render_house(house: House, library, profile: Profile, renderer: ShelfRendere
     """Render every shelf of ``house``; fill in observations; write layer files and previews."""
     base = render_dir(profile, house.split) / house.id
     stats = {"shelves": 0, "objects": 0, "detected": 0, "hidden": 0, "bytes": 0, "unreachable": 0}
+    for b in HEIGHT_BIN_NAMES:  # visible heights (px) of the detected / of all objects
+        stats[f"visible_height_px/{b}"] = stats[f"visible_height_px_all/{b}"] = 0
     for c, s in house.shelves():
         layers = render_shelf(renderer, profile, c, s, library)
         view = shelf_view(profile, layers)
@@ -153,6 +201,10 @@ def render_house(house: House, library, profile: Profile, renderer: ShelfRendere
             o.occluders, o.removals = ob.occluders, ob.removals
             stats["detected" if o.detected else "hidden"] += 1
             stats["unreachable"] += ob.removals is None
+            b = height_bin(visible_height_px(ob.bbox, profile.render.height))
+            stats[f"visible_height_px_all/{b}"] += 1
+            if o.detected:
+                stats[f"visible_height_px/{b}"] += 1
         rgb, _, _ = layers.composite()
         crop_ids = [o.id for o in s.objects if o.detected and o.bbox is not None]
         crops = np.stack(

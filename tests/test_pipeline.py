@@ -32,6 +32,9 @@ def test_metadata_reports_counts_and_failures(ci_run):
     assert "outcomes" in md and md["settle_ms_per_shelf"] > 0
     (lay,) = ci_run.asset_materializations_for_node("storage_layouts")
     assert lay.metadata["houses"].value == 6
+    (ren,) = ci_run.asset_materializations_for_node("renders")
+    assert "| 128+ |" in ren.metadata["visible_height_px"].value
+    assert 0.0 <= ren.metadata["detected_under_64px_share"].value <= 1.0 and ren.metadata["visible_height_median_px"].value > 0
 
 
 def test_every_object_has_a_settled_pose(ci_run, ci_profile):

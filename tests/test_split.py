@@ -118,3 +118,30 @@ def test_npz_writer_is_reproducible(tmp_path):
 
     with pytest.raises(ValueError, match="corrupt"):
         load_npz(tmp_path / "1.npz")
+
+
+def test_visible_height_bins_and_median():
+    from hms.dataset import HEIGHT_BIN_NAMES, height_bin, height_histogram, histogram_quantile, visible_height_px
+
+    assert [height_bin(v) for v in (0, 15.9, 16, 63, 64, 127, 128, 900)] == [
+        "0-16", "0-16", "16-32", "48-64", "64-96", "96-128", "128+", "128+"]
+    assert visible_height_px(None, 240) == 0 and visible_height_px((0.5, 0.5, 0.1, 0.125), 240) == 30
+    stats = {"visible_height_px/16-32": 2, "visible_height_px/32-48": 2, "other": 5}
+    hist = height_histogram(stats)
+    assert list(hist) == list(HEIGHT_BIN_NAMES) and sum(hist.values()) == 4
+    assert histogram_quantile(hist, 0.5) == 32.0 and histogram_quantile(hist, 0.25) == 24.0
+    assert height_histogram({"shelves": 3}) == {} and histogram_quantile({}, 0.5) is None
+    assert histogram_quantile({"128+": 1}, 0.5) == 128.0
+
+
+def test_render_stats_count_every_object_by_visible_height(ci_run, ci_profile):
+    import json
+
+    from hms.dataset import height_histogram
+    from hms.shards import stats_path
+
+    for split in ("train", "test"):
+        for shard in sorted(stage_dir(ci_profile, "renders", split).glob("shard-[0-9]*[0-9].json")):
+            stats = json.loads(stats_path(shard).read_text())
+            assert sum(height_histogram(stats, "visible_height_px_all").values()) == stats["objects"]
+            assert sum(height_histogram(stats, "visible_height_px").values()) == stats["detected"]

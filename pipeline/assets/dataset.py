@@ -16,6 +16,36 @@ def _png_markdown(path, caption: str) -> MetadataValue:
     return MetadataValue.md(f"**{caption}**\n\n![{caption}](data:image/png;base64,{b64})")
 
 
+def _height_metadata(stats: dict, profile) -> dict:
+    """The visible heights (px) of the objects as a table of bins, with median estimates; nothing
+    when the shards' stats predate the histogram."""
+    from hms.dataset import HEIGHT_BIN_NAMES, HEIGHT_BINS, height_histogram, histogram_quantile
+
+    det, every = height_histogram(stats, "visible_height_px"), height_histogram(stats, "visible_height_px_all")
+    if not det:
+        return {}
+    nd, na = max(1, sum(det.values())), max(1, sum(every.values()))
+    rows = [f"| {b} | {det[b]} | {det[b] / nd:.1%} | {every.get(b, 0)} | {every.get(b, 0) / na:.1%} |"
+            for b in HEIGHT_BIN_NAMES]
+    med_d, med_a = histogram_quantile(det, 0.5), histogram_quantile(every, 0.5)
+    crop = profile.render.crop_size
+    # detected objects in bins wholly below the crop size: their crops are upsampled
+    under = sum(det[b] for b, hi in zip(HEIGHT_BIN_NAMES, HEIGHT_BINS[1:]) if hi <= crop)
+
+    def fmt(m):
+        return "n/a" if m is None else (f">= {HEIGHT_BINS[-1]}" if m >= HEIGHT_BINS[-1] else f"~{m:.0f}")
+
+    md = (f"Height in pixels of the box of each object's visible pixels, at {profile.render.width}x"
+          f"{profile.render.height} (crops are {crop} px). Median: detected {fmt(med_d)}, all {fmt(med_a)} "
+          "(interpolated within bins).\n\n"
+          "| height px | detected | share | all objects | share |\n| --- | ---: | ---: | ---: | ---: |\n"
+          + "\n".join(rows))
+    meta = {"visible_height_px": MetadataValue.md(md), f"detected_under_{crop}px_share": round(under / nd, 4)}
+    if med_d is not None:
+        meta["visible_height_median_px"] = round(med_d, 1)
+    return meta
+
+
 @asset(
     group_name="renders",
     deps=["object_placements"],
@@ -37,6 +67,7 @@ def renders(context: AssetExecutionContext, hms: HMSProfile) -> MaterializeResul
         "render_ms_per_shelf": round(1000 * s.get("render_seconds", 0) / shelves, 1),
         "kb_per_shelf": round(s.get("bytes", 0) / shelves / 1024, 1),
     })
+    meta.update(_height_metadata(s, profile))
     previews = sorted((stage_dir(profile, "renders", "train")).glob("*/s*.png"))
     if previews:
         meta["preview"] = _png_markdown(previews[0], f"{previews[0].parent.name}/{previews[0].stem}: detections boxed")
