@@ -2,8 +2,9 @@
 
 A profile fixes everything a run depends on (seed, dataset size, object source, physics
 tolerances), so that the same profile and seed give the same data byte for byte. The schema is
-strict: an unknown key, a wrong type or an impossible value raises :class:`ConfigError` naming the
-file and the key before any work starts.
+strict: an unknown key, a wrong type (``true`` is not a number, ``"3"`` is not an integer), a
+non-finite number (``.inf``, ``.nan``), a value out of its range or a key given twice raises
+:class:`ConfigError` naming the file and the key before any work starts.
 """
 
 from __future__ import annotations
@@ -12,26 +13,49 @@ import hashlib
 import json
 import math
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Literal, get_args, get_origin
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
-from hms.paths import assets_dir
+from hms.paths import assets_dir, profile_name_problem
 
 
 class ConfigError(ValueError):
     """A profile, prior or catalogue file is invalid. The message names the file and the key."""
 
 
+def _is_tuple_type(annotation) -> bool:
+    if get_origin(annotation) is tuple or annotation is tuple:
+        return True
+    return any(_is_tuple_type(a) for a in get_args(annotation) if a is not type(None))
+
+
+def _tuplify(value):
+    return tuple(_tuplify(v) for v in value) if isinstance(value, list) else value
+
+
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+    """Strict types (a bool is not a number, a string not an int, 1.5 not an int), finite
+    floats only (no .inf/.nan), no unknown keys. YAML lists are read as tuples for tuple fields."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _yaml_lists_as_tuples(cls, data):
+        if isinstance(data, dict):
+            data = {k: _tuplify(v) if isinstance(v, list) and k in cls.model_fields
+                    and _is_tuple_type(cls.model_fields[k].annotation) else v for k, v in data.items()}
+        return data
 
 
 NonNeg = Annotated[int, Field(ge=0)]
 Pos = Annotated[int, Field(ge=1)]
 Prob = Annotated[float, Field(ge=0.0, le=1.0)]
 PosFloat = Annotated[float, Field(gt=0.0)]
+#: counts per shelf / per category (bounded: sizes a user can ask for are bounded everywhere)
+SmallPos = Annotated[int, Field(ge=1, le=100)]
 
 
 def _check_range(lo: float, hi: float, what: str) -> None:
@@ -44,7 +68,7 @@ class ObjectsConfig(_Strict):
 
     source: Literal["procedural", "catalogue"] = "procedural"
     #: procedural source: distinct models generated per category
-    variants_per_category: Pos = 8
+    variants_per_category: Annotated[int, Field(ge=1, le=100)] = 8
     #: catalogue source: visual meshes above this many triangles are decimated on import, texture
     #: coordinates kept (scans ship 14-29k; rendering time grows with triangles, see BENCHMARKS.md)
     max_visual_faces: Annotated[int, Field(ge=200, le=1_000_000)] = 4000
@@ -53,22 +77,23 @@ class ObjectsConfig(_Strict):
 class GenerationConfig(_Strict):
     """Storage layout sampling (rooms, containers, shelves, objects per shelf)."""
 
-    train_graphs: NonNeg = 4
-    test_graphs: NonNeg = 2
-    graphs_per_shard: Pos = 2
+    #: houses per split: at least 1 (an empty split would pass its checks with nothing in it)
+    train_graphs: Annotated[int, Field(ge=1, le=100_000)] = 4
+    test_graphs: Annotated[int, Field(ge=1, le=100_000)] = 2
+    graphs_per_shard: Annotated[int, Field(ge=1, le=1000)] = 2
     priors_train: str = "priors/train.yaml"
     priors_test: str = "priors/test.yaml"
     containers: str = "containers.yaml"
     #: objects of one category on one half of a shelf
-    objects_per_side: tuple[Pos, Pos] = (3, 6)
+    objects_per_side: tuple[SmallPos, SmallPos] = (3, 6)
     #: objects of one category spanning a whole shelf
-    objects_per_whole_shelf: tuple[Pos, Pos] = (4, 10)
+    objects_per_whole_shelf: tuple[SmallPos, SmallPos] = (4, 10)
     #: bounds on a non-empty shelf's total (the paper: 4-15)
-    objects_per_shelf: tuple[Pos, Pos] = (4, 15)
+    objects_per_shelf: tuple[SmallPos, SmallPos] = (4, 15)
     #: yaw jitter around facing the camera, radians (the authors: 0.15 * pi / 2)
     yaw_jitter: Annotated[float, Field(ge=0.0, le=math.pi)] = 0.15 * math.pi / 2
     #: per-instance scale jitter on metric models
-    scale_jitter: tuple[PosFloat, PosFloat] = (0.9, 1.1)
+    scale_jitter: tuple[Annotated[float, Field(gt=0.0, le=3.0)], Annotated[float, Field(gt=0.0, le=3.0)]] = (0.9, 1.1)
     #: chance that an object stands the way it was made (a bottle on its base), when that pose is
     #: stable; otherwise its pose is drawn from the stable-pose probabilities
     upright_prob: Prob = 0.8
@@ -84,7 +109,7 @@ class GenerationConfig(_Strict):
     #: a shelf that physics cannot fill to the shelf minimum (real sizes: hats and pairs of shoes
     #: on a narrow cabinet shelf) is placed again with its objects scaled by each factor in turn
     #: before it is left out (the authors scaled object sets by 0.5-1.0); () = never
-    fit_scales: tuple[Annotated[float, Field(gt=0.0, le=1.0)], ...] = (0.85, 0.7)
+    fit_scales: Annotated[tuple[Annotated[float, Field(gt=0.0, le=1.0)], ...], Field(max_length=10)] = (0.85, 0.7)
 
     @model_validator(mode="after")
     def _ranges(self) -> "GenerationConfig":
@@ -98,25 +123,37 @@ class GenerationConfig(_Strict):
 class PhysicsConfig(_Strict):
     """Placement and settling tolerances (pybullet, DIRECT)."""
 
-    timestep: PosFloat = 1.0 / 240.0
+    timestep: Annotated[float, Field(gt=0.0, le=0.05)] = 1.0 / 240.0
     #: constraint solver iterations per step (pybullet's default is 50; objects put at rest need few)
-    solver_iterations: Pos = 20
+    solver_iterations: Annotated[int, Field(ge=1, le=1000)] = 20
     #: settling always runs at least this many steps (a velocity test alone passes at step 1)
-    min_settle_steps: Pos = 24
-    max_settle_steps: Pos = 480
+    min_settle_steps: Annotated[int, Field(ge=1, le=100_000)] = 24
+    max_settle_steps: Annotated[int, Field(ge=1, le=100_000)] = 480
     #: at rest = below both velocities on this many checks in a row (4 steps apart)
-    rest_checks: Pos = 3
-    rest_linear_velocity: PosFloat = 0.005  # m/s
-    rest_angular_velocity: PosFloat = 0.1  # rad/s
-    max_penetration: PosFloat = 0.001  # m
-    max_drift: PosFloat = 0.01  # m, placed -> settled
-    max_tilt: PosFloat = 0.35  # rad, placed -> settled
-    footprint_gap: Annotated[float, Field(ge=0.0)] = 0.004  # m between footprints
-    rest_clearance: Annotated[float, Field(ge=0.0)] = 0.001  # m above the board (collision margin)
-    place_attempts: Pos = 80
-    resample_rounds: NonNeg = 3
-    friction: PosFloat = 0.8
-    density: PosFloat = 350.0  # kg/m^3 of the convex hull
+    rest_checks: Annotated[int, Field(ge=1, le=100)] = 3
+    rest_linear_velocity: Annotated[float, Field(gt=0.0, le=1.0)] = 0.005  # m/s
+    rest_angular_velocity: Annotated[float, Field(gt=0.0, le=10.0)] = 0.1  # rad/s
+    #: verification tolerances, bounded so that verification cannot be switched off by a huge value
+    max_penetration: Annotated[float, Field(gt=0.0, le=0.01)] = 0.001  # m
+    max_drift: Annotated[float, Field(gt=0.0, le=0.1)] = 0.01  # m, placed -> settled
+    max_tilt: Annotated[float, Field(gt=0.0, le=math.pi / 2)] = 0.35  # rad, placed -> settled
+    footprint_gap: Annotated[float, Field(ge=0.0, le=0.1)] = 0.004  # m between footprints
+    rest_clearance: Annotated[float, Field(ge=0.0, le=0.05)] = 0.001  # m above the board (collision margin)
+    place_attempts: Annotated[int, Field(ge=1, le=10_000)] = 80
+    resample_rounds: Annotated[int, Field(ge=0, le=100)] = 3
+    friction: Annotated[float, Field(gt=0.0, le=10.0)] = 0.8
+    #: rolling and spinning friction of every object: a convex hull of a round object touches the
+    #: board at one point and would roll or spin on forever (pybullet's default is 0); with 0 the
+    #: quick shelves lose 37 objects in 1 s after loading, 13 of them a figure falling off
+    rolling_friction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.002
+    spinning_friction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.002
+    #: velocity damping per second of every object (pybullet's default is 0.04): bleeds the
+    #: energy of a rebuilt shelf's first push-apart without slowing a real topple noticeably
+    linear_damping: Annotated[float, Field(ge=0.0, le=1.0)] = 0.05
+    angular_damping: Annotated[float, Field(ge=0.0, le=1.0)] = 0.05
+    #: bounciness of every object: nothing on a shelf bounces, and a bounce would be a drift
+    restitution: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
+    density: Annotated[float, Field(gt=0.0, le=25_000.0)] = 350.0  # kg/m^3 of the convex hull
 
     @model_validator(mode="after")
     def _ranges(self) -> "PhysicsConfig":
@@ -161,10 +198,10 @@ class SplitConfig(_Strict):
     """The train/test split of targets."""
 
     #: object models per category held out: they appear anywhere but are targets only in test
-    held_out_per_category: Pos = 1
+    held_out_per_category: Annotated[int, Field(ge=1, le=50)] = 1
     #: a test house without a hidden held-out object gets one planted behind others, up to this
     #: many tries per house
-    plant_attempts: Pos = 12
+    plant_attempts: Annotated[int, Field(ge=1, le=1000)] = 12
 
 
 class Profile(_Strict):
@@ -172,9 +209,9 @@ class Profile(_Strict):
 
     name: str
     description: str = ""
-    seed: NonNeg = 0
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
     #: worker processes for sharded stages; 0 = one per CPU core
-    workers: NonNeg = 0
+    workers: Annotated[int, Field(ge=0, le=64)] = 0
     objects: ObjectsConfig = ObjectsConfig()
     generation: GenerationConfig = GenerationConfig()
     physics: PhysicsConfig = PhysicsConfig()
@@ -183,6 +220,24 @@ class Profile(_Strict):
     split: SplitConfig = SplitConfig()
     #: the file it was loaded from (worker processes reload it from there)
     _source: str = PrivateAttr(default="")
+
+    @field_validator("name")
+    @classmethod
+    def _plain_name(cls, name: str) -> str:
+        problem = profile_name_problem(name)
+        if problem:
+            raise ValueError(problem)
+        return name
+
+    @model_validator(mode="after")
+    def _held_out_leaves_training_models(self) -> "Profile":
+        n, k = self.objects.variants_per_category, self.split.held_out_per_category
+        if self.objects.source == "procedural" and k >= n:
+            raise ValueError(
+                f"split.held_out_per_category: {k} would hold out every model of a category: the procedural "
+                f"library has objects.variants_per_category = {n} distinct models per category; "
+                f"set at most {n - 1} (or raise variants_per_category)")
+        return self
 
     @property
     def source(self) -> str:
@@ -217,11 +272,50 @@ def _format_validation(err: ValidationError, path: Path) -> str:
     lines = [f"invalid profile {path}:"]
     for e in err.errors():
         key = ".".join(str(x) for x in e["loc"]) or "(top level)"
-        msg = e["msg"]
+        msg, given = e["msg"], e.get("input")
         if e["type"] == "extra_forbidden":
             msg = "unknown key (check the spelling; see docs/CONFIG.md for the keys)"
+        elif isinstance(given, bool) and e["type"] in ("int_type", "float_type"):
+            msg = f"{str(given).lower()} is not a number: write {'an integer' if e['type'] == 'int_type' else 'a number'}"
+        elif e["type"] == "finite_number":
+            msg = f"must be a finite number, got {given} (.inf and .nan are not allowed)"
+        elif e["type"] == "value_error":
+            msg = msg.removeprefix("Value error, ")
+            if not e["loc"]:  # a check across keys: its message names them
+                lines.append(f"  {msg}")
+                continue
+        elif e["type"] == "int_from_float":
+            msg = f"{msg}, got {given}"
+        elif given is not None and not isinstance(given, (dict, list, tuple)) and e["type"] != "missing":
+            msg = f"{msg} (got {given!r})"
         lines.append(f"  {key}: {msg}")
     return "\n".join(lines)
+
+
+class _DuplicateKeyError(yaml.YAMLError):
+    pass
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """yaml.SafeLoader that refuses a key given twice in one mapping (plain PyYAML keeps the last)."""
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            seen: dict = {}
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    first = seen.get(key)
+                except TypeError:  # an unhashable key: SafeLoader's own error says so
+                    continue
+                line = key_node.start_mark.line + 1
+                if first is not None:
+                    raise _DuplicateKeyError(f"line {line}: key {key!r} is given twice (first on line {first}); "
+                                             f"keep one (YAML would silently use the last)")
+                seen[key] = line
+        return super().construct_mapping(node, deep=deep)
 
 
 def load_yaml(path: Path) -> dict:
@@ -229,9 +323,21 @@ def load_yaml(path: Path) -> dict:
     if not path.exists():
         raise ConfigError(f"file not found: {path}")
     try:
-        data = yaml.safe_load(path.read_text())
+        raw = path.read_bytes()
+    except OSError as e:
+        raise ConfigError(f"cannot read {path}: {e.strerror or e}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = raw[: e.start].count(b"\n") + 1
+        raise ConfigError(f"{path}: line {line}: not UTF-8 text (byte 0x{raw[e.start]:02x}); "
+                          f"save the file as UTF-8") from None
+    try:
+        data = yaml.load(text, Loader=_UniqueKeyLoader)
+    except _DuplicateKeyError as e:
+        raise ConfigError(f"{path}: {e}") from None
     except yaml.YAMLError as e:
-        raise ConfigError(f"cannot parse {path}: {e}") from e
+        raise ConfigError(f"cannot parse {path}: {e}") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
     return data

@@ -300,10 +300,11 @@ def build_split(profile: Profile, progress: ProgressFn | None = None) -> StageRe
 
 def load_dataset(profile: Profile, split: str) -> list[House]:
     """The scene graphs of a split with targets, observations and render paths."""
-    from hms.io import read_json
+    from hms.io import read_record
 
     out = []
     for i, _ in enumerate(shard_ranges(profile, split)):
-        for row in read_json(shard_path(profile, "dataset", split, i))["houses"]:
-            out.append(House.from_dict(read_json(stage_dir(profile, "dataset", split) / row["file"])))
+        files = read_record(shard_path(profile, "dataset", split, i), lambda d: [str(r["file"]) for r in d["houses"]],
+                            "dataset shard")
+        out += [read_record(stage_dir(profile, "dataset", split) / f, House.from_dict, "house") for f in files]
     return out

@@ -13,17 +13,22 @@ from pathlib import Path
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically. An OSError (a full disk, no permission) names
+    ``path`` (a failed ``write`` alone names no file) and leaves no temporary file behind."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
         os.chmod(tmp, 0o644)  # mkstemp makes 0600; outputs are ordinary readable files
         os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
+    except BaseException as e:
+        if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(e, OSError) and e.errno is not None and e.filename in (None, tmp):
+            raise OSError(e.errno, e.strerror or os.strerror(e.errno), str(path)) from None
         raise
 
 
@@ -39,6 +44,19 @@ def read_json(path: Path):
         raise FileNotFoundError(f"{path} does not exist: materialise the asset that writes it first") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"{path} is corrupt ({e}); delete it and rerun to regenerate") from None
+
+
+def read_record(path: Path, parse, what: str = "record"):
+    """``parse(json of path)``; a file that is JSON but not the expected record (a missing key,
+    a wrong type) raises ValueError naming the file, like a corrupt one, instead of a bare KeyError."""
+    data = read_json(path)
+    try:
+        return parse(data)
+    except KeyError as e:
+        why = f"missing key {e.args[0]!r}" if e.args else "missing key"
+    except (TypeError, ValueError, AttributeError, IndexError) as e:
+        why = str(e) or type(e).__name__
+    raise ValueError(f"{path} is corrupt (not a {what}: {why}); delete it and rerun to regenerate")
 
 
 def replace_dir(tmp_dir: Path, final: Path) -> None:

@@ -2,13 +2,21 @@
 
 The package is installed in editable mode from the repository, so the repository root is the
 parent of this package. ``HMS_ROOT`` overrides it (a copy of ``assets/`` elsewhere);
-``HMS_RUNS`` moves the outputs (tests use a temporary directory).
+``HMS_RUNS`` moves the outputs (tests use a temporary directory); ``HMS_DAGSTER_HOME`` moves the
+Dagster instance that ``hms run`` and ``hms dev`` use (default: the repository's ``dagster.yaml``,
+storage under ``runs/dagster``).
 """
 
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
+
+#: a profile name is a plain file name: it names ``assets/profiles/<name>.yaml`` and ``runs/<name>/``
+PROFILE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+#: names under ``runs/`` that are not profiles' outputs
+RESERVED_NAMES = frozenset({"dagster"})
 
 
 def repo_root() -> Path:
@@ -25,6 +33,33 @@ def runs_dir() -> Path:
     return Path(env).resolve() if env else repo_root() / "runs"
 
 
+def dagster_home() -> Path:
+    """The directory of the Dagster instance (its ``dagster.yaml``): ``HMS_DAGSTER_HOME`` or the
+    repository root (whose ``dagster.yaml`` keeps everything under ``runs/dagster``)."""
+    env = os.environ.get("HMS_DAGSTER_HOME")
+    return Path(env).resolve() if env else repo_root()
+
+
+def profile_name_problem(name: object) -> str | None:
+    """Why ``name`` cannot be a profile name (None if it can): it must be a plain file name."""
+    if not isinstance(name, str) or not PROFILE_NAME.fullmatch(name) or ".." in name:
+        return (f"{name!r} is not a plain name: use letters, digits, '_', '.' and '-', starting with a "
+                f"letter or digit, without '..' (outputs go to runs/<name>/)")
+    if name in RESERVED_NAMES:
+        return f"{name!r} is reserved (runs/{name}/ holds the Dagster instance): choose another name"
+    return None
+
+
 def profile_dir(profile_name: str) -> Path:
-    """Everything a profile writes: ``runs/<profile>/``."""
-    return runs_dir() / profile_name
+    """Everything a profile writes: ``runs/<profile>/``. Refuses a name that is not a plain name
+    or would resolve outside the runs directory (a second guard behind the profile schema)."""
+    root = runs_dir()
+    problem = profile_name_problem(profile_name)
+    out = root / str(profile_name)
+    if problem is None and os.path.normpath(out.parent) != os.path.normpath(root):
+        problem = f"{profile_name!r} resolves outside {root}"
+    if problem:
+        from hms.config import ConfigError
+
+        raise ConfigError(f"profile name {problem}")
+    return out

@@ -18,11 +18,19 @@ from hms.scene_graph import House
 
 def held_out_models(library, profile: Profile) -> dict[str, list[str]]:
     """Per category the models that are targets only in test houses (seeded, distinct models)."""
+    from hms.config import ConfigError
+
     rng = np.random.default_rng([profile.seed, 7001])
+    by_cat = {c: sorted(m.id for m in ms if m.variant_of is None) for c, ms in sorted(library.by_category().items())}
+    k = profile.split.held_out_per_category
+    if by_cat:
+        cat, smallest = min(by_cat.items(), key=lambda kv: (len(kv[1]), kv[0]))
+        if k > len(smallest) - 1:
+            raise ConfigError(f"invalid profile {profile.source}:\n  split.held_out_per_category: {k} leaves category "
+                              f"{cat} without a training target: the library's smallest category has {len(smallest)} "
+                              f"distinct models; set at most {len(smallest) - 1}")
     out = {}
-    for cat, models in sorted(library.by_category().items()):
-        distinct = sorted(m.id for m in models if m.variant_of is None)
-        k = min(profile.split.held_out_per_category, max(0, len(distinct) - 1))
+    for cat, distinct in by_cat.items():
         out[cat] = sorted(str(x) for x in rng.choice(distinct, size=k, replace=False)) if k else []
     return out
 

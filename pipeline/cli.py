@@ -8,59 +8,164 @@
     hms show-shelf --profile ci --house test_00000    a PNG of a shelf with detections and the target
 
 Runs go through the Dagster instance of the repository's ``dagster.yaml`` (storage under
-``runs/dagster``), so they show up in ``hms dev``.
+``runs/dagster``; ``HMS_DAGSTER_HOME`` points elsewhere), so they show up in ``hms dev``.
+
+Bad input (a profile, an option, a missing or corrupt file, a missing package) exits with
+status 2 and one message naming the file, key or option; a failed run or check with status 1.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
 from pathlib import Path
 
 from hms.config import ConfigError, available_profiles, load_profile
-from hms.paths import repo_root
+from hms.paths import dagster_home, profile_dir, repo_root
+
+#: bounds of the sizes a user can ask for on the command line
+SCALE_RANGE = (1, 8)
+MAX_IMAGE_SIDE = 8192  # show-shelf: pixels on the longer side of the PNG
+PORT_RANGE = (1, 65535)
+
+
+def _dagster_home() -> Path:
+    home = dagster_home()
+    if not home.is_dir():
+        raise ConfigError(f"HMS_DAGSTER_HOME={home}: not a directory; create it (mkdir -p {home}) "
+                          f"or unset HMS_DAGSTER_HOME to use the repository's instance (runs/dagster)")
+    return home
 
 
 def _instance():
     from dagster import DagsterInstance
 
-    root = repo_root()
-    os.environ.setdefault("DAGSTER_HOME", str(root))
-    os.chdir(root)  # dagster.yaml's storage paths are relative to the repository root
-    return DagsterInstance.from_config(str(root))
+    home = _dagster_home()
+    os.environ.setdefault("DAGSTER_HOME", str(home))
+    os.chdir(repo_root())  # dagster.yaml's storage paths are relative to the repository root
+    return DagsterInstance.from_config(str(home))
+
+
+# --- failures: one line per root cause --------------------------------------------------------
+
+_WRAPPERS = ("_RemoteTraceback", "RemoteTraceback")  # a worker's traceback text, attached as the cause
+_ENV_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOENT}
+
+
+def _is_config_error(qualname: str) -> bool:
+    import importlib
+
+    module, _, name = qualname.rpartition(".")
+    try:
+        cls = getattr(importlib.import_module(module or "builtins"), name)
+        return isinstance(cls, type) and issubclass(cls, ConfigError)
+    except Exception:
+        return False
+
+
+def failure_summary(err) -> tuple[str, bool]:
+    """One line for a Dagster ``SerializableErrorInfo`` chain: its root cause, without Dagster's
+    wrappers or a worker's remote traceback, naming the shard and the file where known; and
+    whether it is an input/environment problem the user fixes (exit 2) rather than a failure."""
+    chain = []
+    while err is not None:
+        chain.append(err)
+        err = err.cause
+    useful = [c for c in chain if c.cls_name not in _WRAPPERS and not c.cls_name.startswith("Dagster")] or chain
+    root = useful[-1]
+    first = (root.message.strip().splitlines() or [root.cls_name])[0]
+    where = ""
+    for c in useful[:-1]:
+        m = re.match(r"(?:[\w.]+: )?shard (\S+) failed:", c.message.strip())
+        if m:
+            where = f"shard {m.group(1)}: "
+    m = re.match(r"([\w.]+): (.*)", first)
+    qualname, text = (m.group(1), m.group(2)) if m else (root.cls_name, first)
+    if _is_config_error(qualname):
+        return where + text, True
+    if qualname in ("ValueError", "FileNotFoundError") and re.search(r" is corrupt \(|materialise .{0,40}first", text):
+        return where + text, True  # hms.io / hms.npz: a damaged or missing file, named, with the fix
+    m = re.match(r"\[Errno (\d+)\] (.*?)(?:: '(.*)')?$", text)
+    if m:  # an OSError: name the file and the cause
+        code, why, name = int(m.group(1)), m.group(2), m.group(3)
+        line = f"{name}: {why}" if name else f"{why} (the writer did not name the file)"
+        if code in (errno.ENOSPC, errno.EDQUOT):
+            line += " (the disk is full: free space, then rerun; finished shards are reused)"
+        return where + line, code in _ENV_ERRNOS
+    return where + f"{qualname.rpartition('.')[2]}: {text}", False
+
+
+def _console_logger():
+    """Dagster's coloured console logger, without the failure events: their ~80-line stack
+    traces bury the one line that matters, which ``hms run`` prints itself (DEBUG keeps them)."""
+    import logging
+
+    from dagster import Field, logger
+    from dagster._utils.log import create_console_logger
+
+    def keep(record: logging.LogRecord) -> bool:
+        event = (getattr(record, "dagster_meta", None) or {}).get("dagster_event")
+        if event is not None and event.is_failure:
+            return False
+        msg = str(record.msg)  # the steps a failure leaves unrun: one line each, no news
+        return not ("Dependencies for step " in msg and msg.rstrip().endswith("Not executing."))
+
+    @logger({"log_level": Field(str, is_required=False, default_value="INFO"),
+             "name": Field(str, is_required=False, default_value="dagster")},
+            description="console logger of hms run (failures are summarised by hms run)")
+    def console(init_context):
+        level = init_context.logger_config["log_level"]
+        log = create_console_logger(init_context.logger_config["name"], level)
+        if level != "DEBUG":
+            log.addFilter(keep)
+        return log
+
+    return console
 
 
 def cmd_run(args) -> int:
-    from dagster import materialize
-
     from pipeline.definitions import ALL_ASSETS, ALL_CHECKS
     from pipeline.resources import HMSProfile
 
     profile = load_profile(args.profile)  # validate before any work starts
-    if args.select:
+    out_dir = profile_dir(profile.name)
+    if args.select is not None:
         from dagster import AssetSelection
-        from dagster._core.errors import DagsterError
 
         from pipeline.definitions import defs
 
+        names = ", ".join(a.key.to_user_string() for a in ALL_ASSETS)
+        if not args.select.strip():
+            raise ConfigError(f"--select {args.select!r}: empty selection; name assets ({names}) "
+                              f"or leave --select out for all of them")
         try:
-            AssetSelection.from_string(args.select).resolve(defs.resolve_asset_graph())
-        except (DagsterError, Exception) as e:
-            names = ", ".join(a.key.to_user_string() for a in ALL_ASSETS)
-            raise ConfigError(f"--select {args.select!r}: not a valid asset selection ({e}); assets: {names}") from None
+            keys = AssetSelection.from_string(args.select).resolve(defs.resolve_asset_graph())
+        except Exception as e:
+            why = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise ConfigError(f"--select {args.select!r}: not a valid asset selection ({why}); assets: {names}") from None
+        if not keys:
+            raise ConfigError(f"--select {args.select!r}: matches no asset; assets: {names}")
     os.environ["HMS_PROGRESS_BAR"] = "0" if args.no_progress else "1"
     log_level = args.log_level or ("INFO" if args.no_progress else "WARNING")
     selection = args.select  # None: everything
     print(f"hms run: profile {profile.name} ({profile.source}), selection {selection or 'all assets'}", file=sys.stderr)
-    result = materialize(
-        [*ALL_ASSETS, *ALL_CHECKS],
-        selection=selection,
-        instance=_instance(),
+    from dagster import Definitions, define_asset_job
+
+    job_name = "__ephemeral_asset_job__"  # what dagster.materialize names it
+    run_defs = Definitions(
+        jobs=[define_asset_job(name=job_name, selection=selection)],
+        assets=[*ALL_ASSETS, *ALL_CHECKS],
         resources={"hms": HMSProfile(profile=profile.source)},
+        loggers={"console": _console_logger()},
+    )
+    result = run_defs.resolve_job_def(job_name).execute_in_process(
+        instance=_instance(),
         run_config={"loggers": {"console": {"config": {"log_level": log_level}}}},
         raise_on_error=False,
         tags={"hms/profile": profile.name},
@@ -82,25 +187,29 @@ def cmd_run(args) -> int:
         if md is not None:
             print(md.value, file=sys.stderr)
     if not result.success:
-        for e in result.all_events:
-            if e.is_failure and e.event_specific_data is not None and getattr(e.event_specific_data, "error", None):
-                err = e.event_specific_data.error
-                cause = err
-                while cause.cause is not None:
-                    cause = cause.cause
-                print(f"error in {e.step_key}: {cause.message.strip()}", file=sys.stderr)
-        print(f"hms run: FAILED (run {result.run_id}, see `hms dev` for the logs)", file=sys.stderr)
-        return 1
+        causes: dict[str, bool] = {}  # one line per distinct root cause, steps first
+        failures = [e for e in result.all_events if e.is_failure and getattr(e.event_specific_data, "error", None)]
+        for e in sorted(failures, key=lambda e: e.step_key is None):
+            line, user_fixes = failure_summary(e.event_specific_data.error)
+            line = f"{e.step_key}: {line}" if e.step_key else line
+            if e.step_key is None and any(k.endswith(f": {line}") for k in causes):
+                continue  # the run's failure repeats a step's
+            causes.setdefault(line, user_fixes)
+        for line in causes:
+            print(f"hms: error: {line}", file=sys.stderr)
+        print(f"hms run: FAILED (run {result.run_id}; its full log and stack traces are in `hms dev`, "
+              f"or rerun with --log-level DEBUG)", file=sys.stderr)
+        return 2 if causes and all(causes.values()) else 1
     if failed_checks:
         print(f"hms run: assets materialised but {len(failed_checks)} check(s) failed", file=sys.stderr)
         return 1
-    print(f"hms run: done, outputs in runs/{profile.name}/ (run {result.run_id})", file=sys.stderr)
+    print(f"hms run: done, outputs in {out_dir}/ (run {result.run_id})", file=sys.stderr)
     return 0
 
 
 def cmd_dev(args) -> int:
     root = repo_root()
-    env = dict(os.environ, DAGSTER_HOME=str(root))
+    env = dict(os.environ, DAGSTER_HOME=str(_dagster_home()))
     if args.profile:
         env["HMS_PROFILE"] = args.profile
     cmd = [sys.executable, "-m", "dagster", "dev", "-h", "127.0.0.1", "-p", str(args.port)]
@@ -124,10 +233,10 @@ def cmd_profiles(args) -> int:
             p = load_profile(name)
             print(f"{name:8s} {p.generation.train_graphs:5d} train / {p.generation.test_graphs:4d} test graphs, "
                   f"objects: {p.objects.source:10s} {p.description}")
-        except ConfigError as e:
+        except (ConfigError, OSError, ValueError) as e:  # one bad profile does not hide the others
             bad += 1
             print(f"{name:8s} INVALID: {e}")
-    return 1 if bad else 0
+    return 2 if bad else 0
 
 
 def cmd_objects(args) -> int:
@@ -153,18 +262,33 @@ def cmd_objects(args) -> int:
     return 0
 
 
+def _load_house(profile, house_id: str):
+    """One house of the dataset stage, every file it is read from named if it is corrupt."""
+    from hms.generation import shard_path, shard_ranges, stage_dir
+    from hms.io import read_json, read_record
+    from hms.scene_graph import House
+
+    split = "test" if house_id.startswith("test") else "train"
+    have = []
+    for i, _ in enumerate(shard_ranges(profile, split)):
+        path = shard_path(profile, "dataset", split, i)
+        rows = read_record(path, lambda d: [(str(r["house"]), str(r["file"])) for r in d["houses"]], "dataset shard")
+        for hid, file in rows:
+            if hid == house_id:
+                return read_record(stage_dir(profile, "dataset", split) / Path(file).name, House.from_dict, "house")
+            have.append(hid)
+    raise ConfigError(f"--house {house_id!r}: no such house in the {split} split of profile {profile.name} "
+                      f"(have {', '.join(sorted(have)[:5])}{', ...' if len(have) > 5 else ''})")
+
+
 def cmd_show_shelf(args) -> int:
     from hms.dataset import draw_detections, load_shelf_layers, shelf_view
-    from hms.generation import load_dataset
-    from hms.paths import profile_dir
 
     profile = load_profile(args.profile)
-    split = "test" if args.house.startswith("test") else "train"
-    houses = {h.id: h for h in load_dataset(profile, split)}
-    if args.house not in houses:
-        raise ConfigError(f"no house {args.house!r} in the {split} split of profile {profile.name} "
-                          f"(have {', '.join(sorted(houses)[:5])}, ...)")
-    house = houses[args.house]
+    out = Path(args.out or "")
+    if args.out is not None and (out.is_dir() or args.out.endswith(os.sep) or not out.name):
+        raise ConfigError(f"--out {args.out}: is a directory; give a file name, e.g. --out {out / 'shelf.png'}")
+    house = _load_house(profile, args.house)
     target = house.target or (house.candidate_targets[0] if house.candidate_targets else None)
     shelves = {s.id: (c, s) for c, s in house.shelves()}
     if args.shelf:
@@ -174,8 +298,17 @@ def cmd_show_shelf(args) -> int:
     else:
         c, shelf = next(((c, s) for c, s in shelves.values() if any(o.id == target for o in s.objects)),
                         next(iter(shelves.values())))
-    layers, _ = load_shelf_layers(profile_dir(profile.name) / shelf.render["layers"])
-    removed = frozenset(x for x in (args.remove or "").split(",") if x)
+    layers_file = (shelf.render or {}).get("layers") if isinstance(shelf.render, (dict, type(None))) else None
+    if not isinstance(layers_file, str):
+        raise ConfigError(f"house {house.id}, shelf {shelf.id}: no render recorded in its dataset file: "
+                          f"materialise the renders and dataset_split assets (hms run --profile {profile.name})")
+    layers, _ = load_shelf_layers(profile_dir(profile.name) / layers_file)
+    longest = max(layers.bay_depth.shape)
+    max_scale = max(1, min(SCALE_RANGE[1], MAX_IMAGE_SIDE // longest))
+    if args.scale > max_scale:
+        raise ConfigError(f"--scale {args.scale}: must be from {SCALE_RANGE[0]} to {max_scale} for this profile's "
+                          f"{longest}-pixel renders (the PNG is at most {MAX_IMAGE_SIDE} pixels on a side)")
+    removed = frozenset(x.strip() for x in (args.remove or "").split(",") if x.strip())
     unknown = removed - set(layers.objects)
     if unknown:
         raise ConfigError(f"--remove: shelf {shelf.id} has no object(s) {sorted(unknown)}")
@@ -240,8 +373,30 @@ def _objects_markdown(lib) -> str:
     return "\n".join(out)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: the option, what is allowed, where to read more."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+
+
+def _int_in(lo: int, hi: int):
+    """An argparse type: an integer from lo to hi (sizes a user can ask for are bounded)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer from {lo} to {hi}, got {text!r}") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"must be from {lo} to {hi}, got {value}")
+        return value
+
+    parse.__name__ = f"integer {lo}..{hi}"
+    return parse
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="hms", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = _Parser(prog="hms", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     r = sub.add_parser("run", help="materialise assets for a profile through Dagster")
@@ -255,7 +410,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(fn=cmd_run)
 
     d = sub.add_parser("dev", help="start the Dagster UI (127.0.0.1) on this repository's instance")
-    d.add_argument("--port", type=int, default=3000)
+    d.add_argument("--port", type=_int_in(*PORT_RANGE), default=3000,
+                   help=f"port of the UI on 127.0.0.1, {PORT_RANGE[0]}..{PORT_RANGE[1]} (default 3000)")
     d.add_argument("--profile", default=None, help="profile the UI materialises with (default $HMS_PROFILE or quick)")
     d.set_defaults(fn=cmd_dev)
 
@@ -272,7 +428,9 @@ def build_parser() -> argparse.ArgumentParser:
     sh.add_argument("--house", required=True, help="house id, e.g. test_00000 (see runs/<profile>/dataset/index.json)")
     sh.add_argument("--shelf", default=None, help="shelf id (default: the shelf holding the target)")
     sh.add_argument("--remove", default=None, help="comma-separated object ids to remove first, e.g. o3,o7")
-    sh.add_argument("--scale", type=int, default=2, help="upscaling of the image")
+    sh.add_argument("--scale", type=_int_in(*SCALE_RANGE), default=2,
+                    help=f"upscaling of the image, {SCALE_RANGE[0]}..{SCALE_RANGE[1]} (the PNG is at most "
+                    f"{MAX_IMAGE_SIDE} pixels on a side; default 2)")
     sh.add_argument("--out", default=None, help="output PNG (default <house>_<shelf>.png)")
     sh.set_defaults(fn=cmd_show_shelf)
     return ap
@@ -284,6 +442,10 @@ def main(argv: list[str] | None = None) -> int:
         return args.fn(args)
     except (ConfigError, FileNotFoundError, ValueError) as e:  # bad config, missing or corrupt files
         print(f"hms: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # cannot write (a full disk, no permission): name the file and the cause
+        name = f"{e.filename}: " if e.filename else ""
+        print(f"hms: error: {name}{e.strerror or e}", file=sys.stderr)
         return 2
 
 

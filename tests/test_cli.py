@@ -11,13 +11,30 @@ import pytest
 from pipeline.cli import main
 
 
+def _parser_commands() -> set[str]:
+    import argparse
+
+    from pipeline.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    return set(sub.choices)
+
+
 def test_help_lists_every_command(capsys):
+    """The commands `hms --help` lists (not its docstring) are the parser's, and the README's
+    command list names exactly those."""
+    import re
+    from pathlib import Path
+
     with pytest.raises(SystemExit) as e:
         main(["--help"])
     assert e.value.code == 0
-    out = capsys.readouterr().out
-    for cmd in ("run", "dev", "profiles", "objects"):
-        assert cmd in out
+    listing = capsys.readouterr().out.split("positional arguments:", 1)[1]
+    listed = set(re.findall(r"^    ([a-z][\w-]*)\s{2,}\S", listing, re.M))
+    assert listed == _parser_commands() and {"run", "dev", "profiles", "objects", "show-shelf"} <= listed
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = readme.split("## Commands", 1)[1].split("```", 2)[1]
+    assert set(re.findall(r"^hms ([a-z][\w-]*)", block, re.M)) == listed
 
 
 def test_unknown_profile_exits_2_with_the_reason(capsys):
@@ -39,14 +56,24 @@ def test_objects_json(ci_library, capsys):
     assert {r["category"] for r in rows} == set(ci_library.by_category())
 
 
-def test_hms_run_selection_through_the_console_script(ci_run, runs_dir):
-    """`hms run` as a user types it; its runs go to the repository's instance (runs/dagster)."""
+def test_hms_run_selection_through_the_console_script(ci_run, runs_dir, tmp_path):
+    """`hms run` as a user types it; its runs go to the Dagster instance of HMS_DAGSTER_HOME (here a
+    temporary one, so that tests leave the user's runs/dagster alone; by default the repository's)."""
+    import os
+
+    home = tmp_path / "dagster_home"
+    home.mkdir()
+    (home / "dagster.yaml").write_text("telemetry:\n  enabled: false\n")
+    env = dict(os.environ, HMS_DAGSTER_HOME=str(home))
+    env.pop("DAGSTER_HOME", None)
     proc = subprocess.run(
         [sys.executable, "-m", "pipeline.cli", "run", "--profile", "ci", "--select", "storage_layouts", "--no-progress"],
-        capture_output=True, text=True, timeout=300,
+        capture_output=True, text=True, timeout=300, env=env,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (home / "history" / "runs.db").exists()  # the run is recorded in that instance
     assert "materialised storage_layouts" in proc.stderr
+    assert f"hms run: done, outputs in {runs_dir.resolve() / 'ci'}/" in proc.stderr  # HMS_RUNS, not runs/ci
     assert "check storage_layouts:layouts_valid: passed" in proc.stderr
 
 
@@ -65,3 +92,10 @@ def test_corrupt_file_gives_a_message_not_a_traceback(ci_library, capsys):
         assert "is corrupt" in capsys.readouterr().err
     finally:
         path.write_bytes(good)
+
+
+def test_the_default_dagster_instance_is_the_repositorys(monkeypatch):
+    from hms.paths import dagster_home, repo_root
+
+    monkeypatch.delenv("HMS_DAGSTER_HOME", raising=False)
+    assert dagster_home() == repo_root() and (repo_root() / "dagster.yaml").exists()

@@ -35,7 +35,7 @@ def test_wrong_type_is_named(profile_file):
 
 def test_negative_count_is_refused(profile_file):
     path = profile_file(edit=lambda d: d["generation"].update(test_graphs=-1))
-    with pytest.raises(ConfigError, match=r"generation\.test_graphs.*greater than or equal to 0"):
+    with pytest.raises(ConfigError, match=r"generation\.test_graphs.*greater than or equal to 1 \(got -1\)"):
         load_profile(path)
 
 

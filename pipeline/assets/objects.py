@@ -26,6 +26,9 @@ def object_library(context: AssetExecutionContext, hms: HMSProfile) -> Materiali
             context.log.info(f"object_library: {done}/{total} models")
 
     lib = build_library(profile, progress=progress)
+    from hms.split import held_out_models
+
+    held_out_models(lib, profile)  # a split the library cannot give stops here, not at the last stage
     per_cat = {c: len(ms) for c, ms in sorted(lib.by_category().items())}
     extra = {}
     sheets = sorted((lib.root / "sheets").glob("*.png"))
