@@ -17,7 +17,8 @@ from hms.scene_graph import House
 def check_library(library: ObjectLibrary, categories: set[str], min_per_category: int = 1,
                   min_models: int = 1) -> tuple[list[str], dict]:
     """Every category has ``min_per_category`` distinct models (variants do not count), the library
-    ``min_models`` in all; every model has files, a stable pose and loads in pybullet."""
+    ``min_models`` in all; every model has its own description (the search target is named by it
+    alone), files, a stable pose and loads in pybullet."""
     from hms.physics import bullet_client
 
     problems = []
@@ -26,6 +27,14 @@ def check_library(library: ObjectLibrary, categories: set[str], min_per_category
         n = len([m for m in by_cat.get(c, []) if m.variant_of is None])
         if n < min_per_category:
             problems.append(f"category {c}: {n} distinct models, need {min_per_category}")
+    from hms.objects.library import duplicate_descriptions
+
+    for text, ids in duplicate_descriptions(library.models).items():
+        problems.append(f"description {text!r} names {len(ids)} models ({', '.join(ids)}): a target's description "
+                        "must name one object; give each its own (assets/objects/catalogue.csv)")
+    for m in library.models:
+        if not m.description.strip():
+            problems.append(f"{m.id}: no description")
     p, client = bullet_client()
     if len(library) < min_models:
         problems.append(f"{len(library)} models in the library, need {min_models}")
@@ -246,10 +255,164 @@ def check_placements(
     return problems, summary
 
 
+def _sample(shelves: list, max_shelves: int | None) -> list:
+    """``max_shelves`` evenly spread over ``shelves`` (all of them when None or fewer)."""
+    if max_shelves is None or len(shelves) <= max_shelves:
+        return shelves
+    step = len(shelves) / max_shelves
+    return [shelves[int(i * step)] for i in range(max_shelves)]
+
+
+def _stored(library: ObjectLibrary, shelf) -> list:
+    return [(o.id, library.get(o.model_id), o.scale, o.pose.position, o.pose.orientation)
+            for o in shelf.objects if o.pose is not None]
+
+
+def check_at_rest(houses: list[House], library: ObjectLibrary, profile: Profile,
+                  max_shelves: int | None = None) -> tuple[list[str], dict]:
+    """Every object stays at rest for ``AT_REST_SECONDS`` of simulation after its shelf is rebuilt
+    from the stored poses (``hms.physics.rest_test``, the settling world's contact settings): it
+    gets no farther than ``AT_REST_MOTION`` from its stored position nor turns more than
+    ``AT_REST_TILT`` from its stored orientation. ``max_shelves``: a sample spread over the houses.
+    ~50 ms a shelf."""
+    import math
+
+    from hms.physics import AT_REST_MOTION, AT_REST_SECONDS, AT_REST_TILT, ShelfWorld, rest_test
+    from hms.placement import shelf_geometry
+
+    shelves = _sample([(h, s) for h in houses for _, s in h.shelves()], max_shelves)
+    problems: list[str] = []
+    worst_move, worst_tilt, worst_at = 0.0, 0.0, None
+    world = ShelfWorld()
+    try:
+        for h, s in shelves:
+            for r in rest_test(world, shelf_geometry(s), library, profile.physics, _stored(library, s)):
+                if r.moved > worst_move:
+                    worst_move, worst_at = r.moved, f"{h.id}/{s.id}/{r.key}"
+                worst_tilt = max(worst_tilt, r.tilt)
+                if r.moved > AT_REST_MOTION or r.tilt > AT_REST_TILT:
+                    problems.append(f"{h.id}/{s.id}/{r.key}: not at rest: moved {r.moved * 1000:.1f} mm and turned "
+                                    f"{math.degrees(r.tilt):.1f} deg in {AT_REST_SECONDS:g} s after loading "
+                                    f"(limits {AT_REST_MOTION * 1000:g} mm, {math.degrees(AT_REST_TILT):g} deg)")
+    finally:
+        world.close()
+    return problems, {
+        "shelves_checked": len(shelves),
+        "objects_checked": sum(len(s.objects) for _, s in shelves),
+        "seconds_simulated": AT_REST_SECONDS,
+        "worst_motion_mm": round(worst_move * 1000, 3),
+        "worst_motion_at": worst_at,
+        "worst_turn_deg": round(math.degrees(worst_tilt), 3),
+    }
+
+
+def check_supports(houses: list[House], library: ObjectLibrary, profile: Profile) -> tuple[list[str], dict]:
+    """Every object of every shelf is carried, from the hulls at the stored poses alone
+    (``hms.physics.supports``): its lowest point on the board or it touches objects below it,
+    the weight of it and of what rests on it over those contacts, and no pile higher than
+    ``generation.max_pile``. ~1 ms a shelf."""
+    from hms.physics import posed_hulls, supports
+
+    max_pile = profile.generation.max_pile
+    problems: list[str] = []
+    levels: Counter = Counter()
+    n = 0
+    for h in houses:
+        for _, s in h.shelves():
+            for k, sp in supports(posed_hulls(library, _stored(library, s))).items():
+                n += 1
+                levels[sp.level] += 1
+                where = f"{h.id}/{s.id}/{k}"
+                if sp.level is None:
+                    problems.append(f"{where}: nothing carries it (its lowest point {sp.bottom * 1000:.1f} mm above "
+                                    "the board touches nothing below it)")
+                elif not sp.balanced:
+                    problems.append(f"{where}: not balanced: the weight of it and its load lies outside its contacts "
+                                    f"with {', '.join(sp.supporters) or 'the board'}")
+                elif sp.level > max_pile:
+                    problems.append(f"{where}: in a pile {sp.level} high (on {', '.join(sp.supporters)}), "
+                                    f"generation.max_pile is {max_pile}")
+    return problems, {"objects_checked": n, "pile_levels": {str(k): v for k, v in sorted(levels.items(), key=str)},
+                      "max_pile": max_pile}
+
+
+#: rendered depth of an object may lie this far outside the depth range of its collision hull at
+#: its pose (the hull holds the visual mesh to within mesh_tools.HULL_TOLERANCE, 0.5 mm; the rest
+#: is rasterisation)
+DEPTH_TOLERANCE = 0.0015  # m
+
+
+def check_observations(houses: list[House], library: ObjectLibrary, profile: Profile) -> tuple[list[str], dict]:
+    """Every object of every rendered shelf, from the stored observations and the depth layers
+    (only their depth arrays are read: ~2 ms a shelf): it has pixels when rendered alone
+    (``observe.MIN_OBJECT_PIXELS``); the shelf's carcass alone does not keep it below the
+    detector's threshold (else no removal could ever make it detectable); it has a feasible
+    removal sequence; its rendered depth lies within its collision hull's depth range at its pose
+    (``DEPTH_TOLERANCE``: the visual mesh and the hull agree)."""
+    from hms.observe import MIN_OBJECT_PIXELS
+    from hms.paths import profile_dir
+    from hms.physics import hull_vertices, quat_to_matrix
+
+    root = profile_dir(profile.name)
+    min_visible = profile.detector.min_visible
+    problems: list[str] = []
+    worst_depth, worst_depth_at, worst_carcass, n = 0.0, None, 1.0, 0
+    for h in houses:
+        for _, s in h.shelves():
+            if not s.render:
+                problems.append(f"{h.id}/{s.id}: not rendered")
+                continue
+            with np.load(root / s.render["layers"], allow_pickle=False) as z:
+                cam, ids, windows = z["camera"], [str(i) for i in z["ids"]], z["windows"]
+                obj_depth, bay_depth = z["obj_depth"], z["bay_depth"]
+            eye, target = cam[3:6], cam[6:9]
+            axis = (target - eye) / np.linalg.norm(target - eye)
+            offsets = np.r_[0, np.cumsum(windows[:, 2].astype(np.int64) * windows[:, 3])]
+            index = {k: i for i, k in enumerate(ids)}
+            for o in s.objects:
+                n += 1
+                where = f"{h.id}/{s.id}/{o.id}"
+                if not o.pixels or o.pixels < MIN_OBJECT_PIXELS:
+                    problems.append(f"{where}: no pixels in the image ({o.pixels} when rendered alone)")
+                if o.removals is None:
+                    problems.append(f"{where}: no feasible removal sequence")
+                i = index.get(o.id)
+                if i is None:
+                    problems.append(f"{where}: no layer")
+                    continue
+                y0, x0, hh, ww = (int(v) for v in windows[i])
+                d = obj_depth[offsets[i]:offsets[i + 1]].reshape(hh, ww)
+                mask = np.isfinite(d)
+                if not mask.any():
+                    continue
+                carcass = float((bay_depth[y0:y0 + hh, x0:x0 + ww][mask] < d[mask]).mean())
+                worst_carcass = min(worst_carcass, 1.0 - carcass)
+                if 1.0 - carcass < min_visible:
+                    problems.append(f"{where}: the shelf's carcass alone hides {carcass:.0%} of it: never detectable")
+                m = library.get(o.model_id)
+                v = (hull_vertices(str(library.path(m.collision_mesh))) * o.scale) @ quat_to_matrix(
+                    o.pose.orientation).T + np.asarray(o.pose.position)
+                hd = (v - eye) @ axis
+                out = max(float(hd.min() - d[mask].min()), float(d[mask].max() - hd.max()), 0.0)
+                if out > worst_depth:
+                    worst_depth, worst_depth_at = out, where
+                if out > DEPTH_TOLERANCE:
+                    problems.append(f"{where}: rendered depth lies {out * 1000:.1f} mm outside its collision hull's "
+                                    f"depth range (the visual mesh pokes out of the hull; tolerance "
+                                    f"{DEPTH_TOLERANCE * 1000:g} mm)")
+    return problems, {
+        "objects_checked": n,
+        "worst_depth_outside_hull_mm": round(worst_depth * 1000, 3),
+        "worst_depth_at": worst_depth_at,
+        "lowest_visibility_behind_carcass_alone": round(worst_carcass, 4),
+    }
+
+
 def check_renders(houses: list[House], profile: Profile, max_shelves: int = 60) -> tuple[list[str], dict]:
     """Observations stored in the JSON agree with the layer files: visibility = visible pixels in
-    the composite / pixels alone, detected iff visibility >= the threshold, boxes inside the image."""
-    from hms.dataset import load_shelf_layers
+    the composite / pixels alone, detected iff visibility >= the threshold, boxes inside the image,
+    stored removal sequences replay (each removal detectable in its turn, the object after them)."""
+    from hms.dataset import load_shelf_layers, shelf_view
     from hms.paths import profile_dir
 
     problems: list[str] = []
@@ -264,6 +427,7 @@ def check_renders(houses: list[House], profile: Profile, max_shelves: int = 60) 
             problems.append(f"{h.id}/{s.id}: not rendered")
             continue
         layers, crops = load_shelf_layers(root / s.render["layers"])
+        view = None
         _, _, index = layers.composite()
         order = list(layers.objects)
         for o in s.objects:
@@ -282,6 +446,18 @@ def check_renders(houses: list[House], profile: Profile, max_shelves: int = 60) 
                 problems.append(f"{h.id}/{s.id}/{o.id}: detected but no crop")
             if o.bbox is not None and not all(0.0 <= v <= 1.0 for v in o.bbox):
                 problems.append(f"{h.id}/{s.id}/{o.id}: bbox {o.bbox} outside the image")
+            if o.removals:  # the stored sequence replays: each removed object detectable when removed
+                view = view or shelf_view(profile, layers)
+                gone: set[str] = set()
+                for r in o.removals:
+                    if r not in layers.objects or view.visibility(r, frozenset(gone)) < profile.detector.min_visible:
+                        problems.append(f"{h.id}/{s.id}/{o.id}: stored removal {r} of {o.removals} is not detectable "
+                                        "when its turn comes")
+                        break
+                    gone.add(r)
+                else:
+                    if view.visibility(o.id, frozenset(gone)) < profile.detector.min_visible:
+                        problems.append(f"{h.id}/{s.id}/{o.id}: still hidden after its stored removals {o.removals}")
     return problems, {"shelves_checked": len(shelves), "worst_visibility_error": worst}
 
 

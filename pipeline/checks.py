@@ -34,8 +34,8 @@ def _per_split(check) -> AssetCheckResult:
 
 
 @asset_check(asset="object_library", description="Every prior category has models (real-mesh catalogue: all 26 "
-             "categories with >= 5 distinct models, >= 150 models); every model has its files, stable poses summing "
-             "to 1, and a collision mesh that pybullet loads.")
+             "categories with >= 5 distinct models, >= 150 models); every model has a description no other model "
+             "has, its files, stable poses summing to 1, and a collision mesh that pybullet loads.")
 def library_complete(hms: HMSProfile) -> AssetCheckResult:
     profile = hms.load()
     cats = set().union(*(load_priors(profile, s).categories() for s in SPLITS))
@@ -63,9 +63,17 @@ def layouts_valid(hms: HMSProfile) -> AssetCheckResult:
     return _per_split(lambda split: _layout_rules(profile, load_houses(profile, "layouts", split), split, library))
 
 
+AT_REST_SHELVES = 30  # per split: 1 s of simulation each, ~50 ms a shelf
+
+
 @asset_check(asset="object_placements", description="Settled shelves rebuilt in pybullet from the stored poses: every "
-             "object inside its shelf, no penetration deeper than max_penetration, at rest; layout invariants still hold.")
+             "object inside its shelf, no penetration deeper than max_penetration, at rest; on every shelf every "
+             "object carried (on the board or on objects below it, its weight over its contacts) and no pile higher "
+             "than max_pile (from the hulls at the stored poses); on a sample of shelves every object still within "
+             "5 mm and 5 degrees of its stored pose after 1 s of simulation; layout invariants still hold.")
 def placements_verified(hms: HMSProfile) -> AssetCheckResult:
+    from hms.verify import check_at_rest, check_supports
+
     profile = hms.load()
     library = load_library(profile)
 
@@ -73,18 +81,31 @@ def placements_verified(hms: HMSProfile) -> AssetCheckResult:
         houses = load_houses(profile, "placements", split)
         p1, s1 = _layout_rules(profile, houses, split, library)
         p2, s2 = check_placements(houses, library, profile, max_shelves=400)
-        return p1 + p2, {**s1, **s2}
+        p3, s3 = check_supports(houses, library, profile)
+        p4, s4 = check_at_rest(houses, library, profile, max_shelves=AT_REST_SHELVES)
+        return p1 + p2 + p3 + p4, {**s1, **s2, "supports": s3, "at_rest": s4}
 
     return _per_split(check)
 
 
 @asset_check(asset="renders", description="Stored visibilities equal visible pixels in the layer composite / pixels "
-             "alone; detected iff visibility >= min_visible; every detection has a crop; boxes inside the image.")
+             "alone; detected iff visibility >= min_visible; every detection has a crop; boxes inside the image; stored "
+             "removal sequences replay (a sample of shelves). On every shelf every object has pixels, is not kept below "
+             "the detector's threshold by the carcass alone, has a feasible removal sequence, and its rendered depth "
+             "lies within its collision hull's depth range (1.5 mm).")
 def visibility_consistent(hms: HMSProfile) -> AssetCheckResult:
-    from hms.verify import check_renders
+    from hms.verify import check_observations, check_renders
 
     profile = hms.load()
-    return _per_split(lambda split: check_renders(load_houses(profile, "renders", split), profile))
+    library = load_library(profile)
+
+    def check(split):
+        houses = load_houses(profile, "renders", split)
+        p1, s1 = check_renders(houses, profile)
+        p2, s2 = check_observations(houses, library, profile)
+        return p1 + p2, {**s1, "every_shelf": s2}
+
+    return _per_split(check)
 
 
 @asset_check(asset="dataset_split", description="Held-out objects are never training targets; every target is "

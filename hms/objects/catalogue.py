@@ -35,7 +35,7 @@ import trimesh
 from PIL import Image
 
 from hms.config import ConfigError, load_yaml
-from hms.objects.library import ObjectModel
+from hms.objects.library import ObjectModel, normalise_description
 from hms.objects.mesh_tools import MAX_VISUAL_FACES, decimate_textured, import_model
 from hms.objects.procedural import COLOURS, generate_model
 from hms.paths import assets_dir
@@ -95,7 +95,24 @@ def load_catalogue(path: Path | None = None) -> list[Entry]:
     for e in out:
         if e.variant_of and e.variant_of not in ids:
             raise ConfigError(f"{path}: {e.id}: variant_of {e.variant_of!r} is not in the catalogue")
+    # the target is given to the search as its description: each must name one model (procedural
+    # entries leave it empty; the generator writes theirs, unlike these and each other)
+    by_text: dict[str, list[str]] = {}
+    for e in out:
+        if e.source != "procedural":
+            if not e.description.strip():
+                raise ConfigError(f"{path}: {e.id}: description is required for real meshes")
+            by_text.setdefault(normalise_description(e.description), []).append(e.id)
+    dup = {d: v for d, v in by_text.items() if len(v) > 1}
+    if dup:
+        raise ConfigError(f"{path}: descriptions must name one model each; shared: "
+                          + "; ".join(f"{d!r} by {', '.join(v)}" for d, v in dup.items()))
     return out
+
+
+def real_descriptions(path: Path | None = None) -> frozenset[str]:
+    """The descriptions of the catalogue's real models: what its procedural models must not repeat."""
+    return frozenset(e.description for e in load_catalogue(path) if e.source != "procedural")
 
 
 def load_sources() -> dict:
@@ -249,10 +266,14 @@ def _colour(entry: Entry) -> tuple[int, int, int]:
 
 
 def import_entry(entry: Entry, out_root: Path, sources: dict, class_label: str, seed: int,
-                 max_faces: int = MAX_VISUAL_FACES) -> ObjectModel:
-    """One catalogue entry -> library files under ``out_root/<source>/<id>/``."""
+                 max_faces: int = MAX_VISUAL_FACES, avoid: frozenset[str] | None = None) -> ObjectModel:
+    """One catalogue entry -> library files under ``out_root/<source>/<id>/``.
+
+    A procedural entry's description is drawn unlike ``avoid`` (default: the shipped catalogue's
+    real models, :func:`real_descriptions`)."""
     if entry.source == "procedural":
-        m = generate_model(entry.category, int(entry.locator), seed, out_root, class_label)
+        avoid = real_descriptions() if avoid is None else avoid
+        m = generate_model(entry.category, int(entry.locator), seed, out_root, class_label, avoid=avoid)
         return ObjectModel(**{**m.__dict__, "notes": entry.notes})
     reader = READERS.get(entry.source)
     if reader is None:

@@ -17,6 +17,21 @@ from hms.io import atomic_write_text, read_json
 from hms.scene_graph import dumps
 
 
+def normalise_description(text: str) -> str:
+    """How descriptions are compared: case and runs of whitespace do not count."""
+    return " ".join(text.lower().split())
+
+
+def duplicate_descriptions(models) -> dict[str, list[str]]:
+    """Descriptions (normalised) that more than one model has, each with the ids sharing it.
+
+    The target is given to the search only as its description, so each must name one model."""
+    ids: dict[str, list[str]] = defaultdict(list)
+    for m in models:
+        ids[normalise_description(m.description)].append(m.id)
+    return {d: sorted(v) for d, v in sorted(ids.items()) if len(v) > 1}
+
+
 @dataclass(frozen=True)
 class StablePose:
     """A resting orientation on a horizontal plane, applied to the model frame."""
