@@ -3,4 +3,4 @@
 Plain Python with no Dagster imports; the Dagster code location in ``pipeline/`` calls into it.
 """
 
-__version__ = "0.3.0"
+__version__ = "0.3.1"

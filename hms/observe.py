@@ -143,6 +143,48 @@ class ShelfView:
         }
 
 
+#: every object must show at least this many pixels when rendered alone: one that shows none is
+#: not in the image at all (never detected, never a removable occluder, never a findable target)
+MIN_OBJECT_PIXELS = 1
+#: objects whose hull spans less than this many pixels (its projected box) are rendered in the
+#: physics stage to make sure they show: thin or slotted ones may cover no pixel centre
+SMALL_OBJECT_WINDOW = 150
+
+
+def unseen_objects(geom, library, profile, objects, renderer=None) -> set[str]:
+    """Ids of the placed ``objects`` (scene-graph instances with poses) that the shelf's camera
+    would not see at all when rendered alone: outside the view, or with fewer than
+    ``MIN_OBJECT_PIXELS`` pixels. Only objects that span fewer than ``SMALL_OBJECT_WINDOW`` pixels
+    are rendered (alone, in their window: ~1-2 ms), with the process's renderer by default."""
+    from scipy.spatial.transform import Rotation
+
+    from hms.physics import hull_vertices
+    from hms.render import shelf_camera
+
+    r = profile.render
+    cam = shelf_camera(geom, r.width, r.height, r.fov)
+    out, small = set(), []
+    for o in objects:
+        m = library.get(o.model_id)
+        pts = (hull_vertices(str(library.path(m.collision_mesh))) * o.scale) @ Rotation.from_quat(
+            o.pose.orientation).as_matrix().T + np.asarray(o.pose.position)
+        x0, y0, x1, y1 = cam.pixel_bounds(pts)
+        x0, y0, x1, y1 = max(0, x0), max(0, y0), min(cam.width, x1), min(cam.height, y1)
+        if x1 <= x0 or y1 <= y0:
+            out.add(o.id)
+        elif (x1 - x0) * (y1 - y0) < SMALL_OBJECT_WINDOW:
+            small.append(o)
+    if small:
+        if renderer is None:
+            from hms.generation import _renderer
+
+            renderer = _renderer(profile)
+        layers = renderer.render_layers(geom, None, [(o.id, o.model_id, o.scale, o.pose.position, o.pose.orientation)
+                                                     for o in small], library, cam)
+        out |= {o.id for o in small if layers.objects[o.id].pixels < MIN_OBJECT_PIXELS}
+    return out
+
+
 def square_crop(image: np.ndarray, bbox: tuple[float, float, float, float], size: int, scale: float = 1.2) -> np.ndarray:
     """A square crop ``scale`` times the larger side of ``bbox`` (normalised cx, cy, w, h), with
     some shelf around the object, padded with black outside the image, resized to ``size``."""

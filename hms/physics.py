@@ -8,6 +8,11 @@ deeper than ``max_penetration``, is not at rest, or drifted or tilted away from 
 (it toppled or slid). Failed objects get a new placement and the shelf is simulated again from
 scratch, up to ``resample_rounds`` times; what still fails is dropped. Everything is reported.
 
+What is stored must hold when loaded again: ``rebuild_test`` rebuilds a shelf from its stored
+poses (in generation, extended while anything still moves, so that slow topples show), ``rest_test``
+simulates a full ``AT_REST_SECONDS`` (the asset check), and ``supports`` tells from the hulls alone
+what carries each object and how high it is piled.
+
 Reference (slow, for the benchmark): drop the objects one at a time from ``drop_height`` above
 the board and wait for each to come to rest before the next.
 
@@ -77,6 +82,18 @@ def matrix_to_quat(R: np.ndarray) -> np.ndarray:
     q = np.array(q)
     q /= np.linalg.norm(q)
     return -q if q[3] < 0 else q
+
+
+def quat_to_matrix(q) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) -> rotation matrix (no scipy object: ~10x faster)."""
+    x, y, z, w = (float(v) for v in q)
+    n = x * x + y * y + z * z + w * w
+    s = 2.0 / n if n else 0.0
+    return np.array([
+        [1 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w)],
+        [s * (x * y + z * w), 1 - s * (x * x + z * z), s * (y * z - x * w)],
+        [s * (x * z - y * w), s * (y * z + x * w), 1 - s * (x * x + y * y)],
+    ])
 
 
 @lru_cache(maxsize=4096)
@@ -286,9 +303,10 @@ class ShelfWorld:
         mass = max(0.01, cfg.density * pl.model.volume * pl.scale**3)
         pos = pl.position if position is None else position
         body = c.createMultiBody(mass, col, -1, basePosition=list(pos), baseOrientation=list(pl.quaternion))
-        c.changeDynamics(
-            body, -1, lateralFriction=cfg.friction, rollingFriction=0.002, spinningFriction=0.002,
-            restitution=0.0, linearDamping=0.05, angularDamping=0.05,
+        c.changeDynamics(  # see docs/CONFIG.md (physics) for each value and why
+            body, -1, lateralFriction=cfg.friction, rollingFriction=cfg.rolling_friction,
+            spinningFriction=cfg.spinning_friction, restitution=cfg.restitution,
+            linearDamping=cfg.linear_damping, angularDamping=cfg.angular_damping,
         )
         return body
 
@@ -414,43 +432,309 @@ def settle(
 
 REST_TEST_STEPS = 48
 REST_TEST_MOTION = 0.002  # m
+AT_REST_SECONDS = 1.0  # simulated after loading a stored shelf (hms.verify.check_at_rest)
+AT_REST_MOTION = 0.005  # m: an object moving farther from its stored position is not at rest
+AT_REST_TILT = math.radians(5.0)  # rad: an object turning farther from its stored orientation is not
+#: the rebuild test goes on (24 steps at a time, up to AT_REST_SECONDS) while any object is faster
+#: than this: a slowly toppling object accelerates (e-folding in ~0.15 s for a tipping shoe), and
+#: one still below 0.3 mm/s at step 72 stays within AT_REST_MOTION over the rest of the second
+STILL_LINEAR_VELOCITY = 0.0003  # m/s
+STILL_ANGULAR_VELOCITY = 0.006  # rad/s (0.3 mm/s at 5 cm from the pivot)
+EXTEND_STEPS = 24
 
 
 @dataclass
 class RebuildResult:
-    """An object of a shelf rebuilt from its stored pose: how deep it penetrates, how far it moves."""
+    """An object of a shelf rebuilt from its stored pose: how deep it penetrates, how far it moves
+    over the ``REST_TEST_STEPS`` steps (``moved``) and, over the whole test, how far from its
+    stored position (``drift``) and orientation (``turn``, rad) it got."""
 
     key: str
     penetration: float
     moved: float
+    drift: float = 0.0
+    turn: float = 0.0
 
 
-def rebuild_test(world: ShelfWorld, geom: ShelfGeometry, library: ObjectLibrary, cfg: PhysicsConfig,
-                 objects) -> list[RebuildResult]:
-    """Rebuild a shelf from stored poses ``(key, model, scale, position, quaternion)`` and test it.
-
-    Penetration is measured as built. A rebuilt shelf lacks the solver's warm start, so contacts
-    first push apart by up to ``max_penetration``: after ``min_settle_steps`` for that, the motion
-    over ``REST_TEST_STEPS`` more steps is what tells whether an object is at rest.
-    """
-    from scipy.spatial.transform import Rotation
-
+def _rebuild(world: ShelfWorld, geom: ShelfGeometry, library: ObjectLibrary, cfg: PhysicsConfig, objects) -> list:
+    """A fresh world with the shelf and ``objects`` at their stored poses: (key, body, position, quaternion)."""
     world.reset(geom, cfg)
     bodies = []
     for key, model, scale, pos, quat in objects:
         pl = Placement(key, model, scale, "whole", Rotation.from_quat(quat).as_matrix(), np.asarray(pos, float),
                        Slot((0, 0, 0, 0), 0, model.category, False), 0.0)
-        bodies.append((key, world.add(pl, library, cfg)))
+        bodies.append((key, world.add(pl, library, cfg), np.asarray(pos, float), np.asarray(quat, float)))
+    return bodies
+
+
+def rebuild_test(world: ShelfWorld, geom: ShelfGeometry, library: ObjectLibrary, cfg: PhysicsConfig,
+                 objects, extend: bool = False) -> list[RebuildResult]:
+    """Rebuild a shelf from stored poses ``(key, model, scale, position, quaternion)`` and test it.
+
+    Penetration is measured as built. A rebuilt shelf lacks the solver's warm start, so contacts
+    first push apart by up to ``max_penetration``: after ``min_settle_steps`` for that, the motion
+    over ``REST_TEST_STEPS`` more steps is what tells whether an object is at rest. With
+    ``extend`` the simulation then goes on while anything is faster than the still velocities, up
+    to ``AT_REST_SECONDS`` in all, so that ``drift``/``turn`` catch slow topples (the generation's
+    guarantee of :func:`hms.verify.check_at_rest`); the cost is steps only on shelves that move.
+    """
+    bodies = _rebuild(world, geom, library, cfg, objects)
     c = world.client
     c.performCollisionDetection()
-    pen = {k: -min((cp[8] for cp in c.getContactPoints(bodyA=b)), default=0.0) for k, b in bodies}
-    for _ in range(cfg.min_settle_steps):
+    pen = {k: -min((cp[8] for cp in c.getContactPoints(bodyA=b)), default=0.0) for k, b, _, _ in bodies}
+    drift = {k: 0.0 for k, _, _, _ in bodies}
+    turn = dict(drift)
+
+    def sample():
+        for k, b, p0, q0 in bodies:
+            pos, orn = c.getBasePositionAndOrientation(b)
+            drift[k] = max(drift[k], float(np.linalg.norm(np.asarray(pos) - p0)))
+            turn[k] = max(turn[k], _quat_angle(np.asarray(orn), q0))
+
+    def run(n, every=0):
+        for i in range(n):
+            c.stepSimulation()
+            if every and i % every == every - 1:
+                sample()
+
+    run(cfg.min_settle_steps)
+    start = {k: np.array(c.getBasePositionAndOrientation(b)[0]) for k, b, _, _ in bodies}
+    if extend:
+        sample()
+    run(REST_TEST_STEPS)
+    moved = {k: float(np.linalg.norm(np.array(c.getBasePositionAndOrientation(b)[0]) - start[k])) for k, b, _, _ in bodies}
+    if extend:
+        sample()
+        steps, limit = cfg.min_settle_steps + REST_TEST_STEPS, int(round(AT_REST_SECONDS / cfg.timestep))
+        while steps < limit and not _still(c, [b for _, b, _, _ in bodies]):
+            n = min(EXTEND_STEPS, limit - steps)
+            run(n, every=8)
+            sample()
+            steps += n
+    return [RebuildResult(k, float(pen[k]), moved[k], drift[k], turn[k]) for k, _, _, _ in bodies]
+
+
+def _still(c, bodies) -> bool:
+    for b in bodies:
+        lin, ang = c.getBaseVelocity(b)
+        if np.linalg.norm(lin) > STILL_LINEAR_VELOCITY or np.linalg.norm(ang) > STILL_ANGULAR_VELOCITY:
+            return False
+    return True
+
+
+@dataclass
+class RestResult:
+    """An object of a shelf rebuilt from its stored pose and simulated for a while: the largest
+    distance from its stored position and angle from its stored orientation along the way."""
+
+    key: str
+    moved: float  # m
+    tilt: float  # rad
+
+
+def rest_test(world: ShelfWorld, geom: ShelfGeometry, library: ObjectLibrary, cfg: PhysicsConfig, objects,
+              seconds: float = AT_REST_SECONDS, sample_every: int = 4) -> list[RestResult]:
+    """Rebuild a shelf from stored poses ``(key, model, scale, position, quaternion)`` and simulate
+    ``seconds`` with the settling world's contact settings; the motion is measured from the stored
+    poses (sampled every ``sample_every`` steps and at the end)."""
+    bodies = _rebuild(world, geom, library, cfg, objects)
+    c = world.client
+    moved = {k: 0.0 for k, _, _, _ in bodies}
+    tilt = dict(moved)
+    steps = max(1, int(round(seconds / cfg.timestep)))
+    for i in range(1, steps + 1):
         c.stepSimulation()
-    start = {k: np.array(c.getBasePositionAndOrientation(b)[0]) for k, b in bodies}
-    for _ in range(REST_TEST_STEPS):
-        c.stepSimulation()
-    return [RebuildResult(k, float(pen[k]), float(np.linalg.norm(np.array(c.getBasePositionAndOrientation(b)[0]) - start[k])))
-            for k, b in bodies]
+        if i % sample_every == 0 or i == steps:
+            for k, b, p0, q0 in bodies:
+                pos, orn = c.getBasePositionAndOrientation(b)
+                moved[k] = max(moved[k], float(np.linalg.norm(np.asarray(pos) - p0)))
+                tilt[k] = max(tilt[k], _quat_angle(np.asarray(orn), q0))
+    return [RestResult(k, moved[k], tilt[k]) for k, _, _, _ in bodies]
+
+
+# --- support: what carries each object, from hull geometry alone --------------------------------
+
+#: a hull vertex this close to the board, or to another object's hull, touches it (at rest the
+#: collision margin keeps hulls 1 mm off the board and 2 mm off each other)
+CONTACT_GAP = 0.003  # m
+#: the centre of mass may lie this far outside the polygon of an object's support contacts
+BALANCE_TOLERANCE = 0.002  # m
+
+
+@lru_cache(maxsize=4096)
+def hull_equations(path: str) -> np.ndarray:
+    """Facet planes (n, d) of a collision hull, n . x + d <= 0 inside (cached per process)."""
+    from scipy.spatial import ConvexHull
+
+    return ConvexHull(hull_vertices(path)).equations
+
+
+@dataclass
+class PosedHull:
+    """A collision hull at its pose in the shelf frame: vertices, facet planes, centre of mass."""
+
+    key: str
+    vertices: np.ndarray  # (N, 3)
+    planes: np.ndarray  # (F, 4): n . x + d <= 0 inside
+    com: np.ndarray  # (3,)
+    mass: float = 1.0  # any unit: only ratios count (uniform density: the hull's volume)
+
+    @staticmethod
+    def of(key: str, library: ObjectLibrary, model: ObjectModel, scale: float, position, quaternion) -> "PosedHull":
+        path = str(library.path(model.collision_mesh))
+        R = quat_to_matrix(quaternion)
+        t = np.asarray(position, float)
+        eq = hull_equations(path)
+        planes = np.empty_like(eq)
+        planes[:, :3] = eq[:, :3] @ R.T
+        planes[:, 3] = eq[:, 3] * scale - planes[:, :3] @ t
+        return PosedHull(key, (hull_vertices(path) * scale) @ R.T + t, planes, t, model.volume * scale**3)
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """Per point, the largest facet distance: <= 0 inside, the distance outside near a face
+        (a lower bound of it near edges and corners)."""
+        return (points @ self.planes[:, :3].T + self.planes[:, 3]).max(axis=1)
+
+
+@dataclass
+class Support:
+    key: str
+    level: int | None  # 1 = on the board, 2 = on an object on the board, ...; None = not carried
+    supporters: list[str]
+    balanced: bool  # the centre of mass of it and what it carries lies over its support contacts
+    bottom: float  # m, its lowest hull point above the board
+
+    @property
+    def carried(self) -> bool:
+        """On the board or on objects below it, with its weight (and its load's) over them."""
+        return self.level is not None and self.balanced
+
+
+SUPPORT_GRID = 24  # samples per side of the footprint on which surfaces are compared
+
+
+def _surfaces(h: PosedHull, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Lower and upper surface heights of a convex hull over the points ``xy`` (M, 2), and which
+    points its vertical projection covers."""
+    n, d = h.planes[:, :3], h.planes[:, 3]
+    rhs = -(xy @ n[:, :2].T + d)  # n_z z <= rhs per facet
+    nz = n[:, 2]
+    down, up, side = nz < -1e-9, nz > 1e-9, np.abs(nz) <= 1e-9
+    lower = (rhs[:, down] / nz[down]).max(axis=1) if down.any() else np.full(len(xy), -np.inf)
+    upper = (rhs[:, up] / nz[up]).min(axis=1) if up.any() else np.full(len(xy), np.inf)
+    inside = lower <= upper + 1e-9
+    if side.any():
+        inside &= (rhs[:, side] >= -1e-9).all(axis=1)
+    return lower, upper, inside
+
+
+def _grid(lo: np.ndarray, hi: np.ndarray, n: int = SUPPORT_GRID) -> tuple[np.ndarray, float]:
+    xs, ys = np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n)
+    g = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+    return g, float(max(hi[0] - lo[0], hi[1] - lo[1]) / (n - 1))
+
+
+def supports(hulls: list[PosedHull]) -> dict[str, Support]:
+    """What carries each object on a shelf, from the hulls at their poses: the board where its
+    vertices are within ``CONTACT_GAP`` of it, and each object below whose upper surface its
+    lower surface meets within ``CONTACT_GAP`` (both compared on a grid over the overlap of their
+    footprints); its pile level (1 on the board, else one more than its highest supporter; None
+    when nothing carries it); and whether the centre of mass of it and everything resting on it
+    lies over the polygon of those contacts (within ``BALANCE_TOLERANCE`` and the grid's
+    spacing), i.e. whether they can hold it."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    bottoms = {h.key: float(h.vertices[:, 2].min()) for h in hulls}
+    lo = {h.key: h.vertices.min(axis=0) for h in hulls}
+    hi = {h.key: h.vertices.max(axis=0) for h in hulls}
+    out: dict[str, Support] = {}
+    polygons: dict[str, tuple[np.ndarray, float]] = {}
+    for h in sorted(hulls, key=lambda h: (bottoms[h.key], h.key)):  # supporters first
+        k = h.key
+        contacts, spacing = [], 0.0
+        on_board = bottoms[k] <= CONTACT_GAP
+        if on_board:  # the board is a plane: its contact is where the hull's vertices touch it
+            contacts.append(h.vertices[h.vertices[:, 2] <= CONTACT_GAP][:, :2])
+        sup = []
+        for o in hulls:
+            j = o.key
+            if j == k or j not in out or bottoms[j] >= bottoms[k]:
+                continue
+            a, b = np.maximum(lo[k][:2], lo[j][:2]), np.minimum(hi[k][:2], hi[j][:2])
+            if np.any(a > b) or hi[j][2] < bottoms[k] - CONTACT_GAP:
+                continue
+            g, step = _grid(a, b)
+            lower, _, in_k = _surfaces(h, g)
+            _, upper, in_j = _surfaces(o, g)
+            touch = in_k & in_j & (np.abs(lower - upper) <= CONTACT_GAP) & (lower < h.com[2])
+            if touch.any():
+                sup.append(j)
+                contacts.append(g[touch])
+                spacing = max(spacing, step)
+        levels = [out[j].level for j in sup]
+        if on_board:
+            level = 1
+        elif sup and all(lv is not None for lv in levels):
+            level = 1 + max(levels)
+        else:
+            level = None
+        polygons[k] = (np.concatenate(contacts) if contacts else np.zeros((0, 2)), BALANCE_TOLERANCE + spacing)
+        out[k] = Support(k, level, sorted(sup), False, bottoms[k])
+    # balance: the centre of mass of each object and everything resting on it, directly or not
+    # (a bowl tipped on its edge under a ramekin is not held by its own weight's balance alone)
+    above: dict[str, set[str]] = {h.key: set() for h in hulls}
+    for h in sorted(hulls, key=lambda h: (-bottoms[h.key], h.key)):  # top down
+        for j in out[h.key].supporters:
+            above[j] |= {h.key} | above[h.key]
+    by_key = {h.key: h for h in hulls}
+    for k, sp in out.items():
+        load = [by_key[k]] + [by_key[i] for i in sorted(above[k])]
+        m = np.array([x.mass for x in load])
+        com = (m[:, None] * np.array([x.com[:2] for x in load])).sum(axis=0) / m.sum()
+        pts, tol = polygons[k]
+        sp.balanced = _over(com, pts, tol, ConvexHull, QhullError)
+    return out
+
+
+def posed_hulls(library: ObjectLibrary, objects) -> list[PosedHull]:
+    """The hulls of stored objects ``(key, model, scale, position, quaternion)`` at their poses."""
+    return [PosedHull.of(k, library, m, s, pos, q) for k, m, s, pos, q in objects]
+
+
+def unsupported(library: ObjectLibrary, objects, max_pile: int) -> dict[str, str]:
+    """Objects ``(key, model, scale, position, quaternion)`` that nothing carries, that are not
+    balanced on what carries them, or that pile higher than ``max_pile``: key -> why."""
+    out = {}
+    for k, sp in supports(posed_hulls(library, objects)).items():
+        if sp.level is None:
+            out[k] = f"not carried: its lowest point {sp.bottom * 1000:.1f} mm above the board touches nothing below it"
+        elif not sp.balanced:
+            out[k] = f"not balanced: its weight (and its load's) lies outside its contacts with {sp.supporters or 'the board'}"
+        elif sp.level > max_pile:
+            out[k] = f"in a pile {sp.level} high (on {sp.supporters}), max_pile is {max_pile}"
+    return out
+
+
+def _over(c: np.ndarray, pts: np.ndarray, tol: float, ConvexHull, QhullError) -> bool:
+    """Whether the point ``c`` lies within ``tol`` of the convex hull of ``pts`` (2D)."""
+    if not len(pts):
+        return False
+    d = pts - c
+    right, left, up, down = d[:, 0] > 0, d[:, 0] < 0, d[:, 1] > 0, d[:, 1] < 0
+    if (right & up).any() and (left & up).any() and (right & down).any() and (left & down).any():
+        return True  # points around it in all four quadrants: inside their hull (no half-plane holds them)
+    if len(pts) >= 3:
+        try:
+            eq = ConvexHull(pts).equations
+            return bool((eq[:, :2] @ c + eq[:, 2]).max() <= tol)
+        except QhullError:  # collinear: the segment between the extreme points
+            pass
+    d = pts - pts.mean(axis=0)
+    u = np.linalg.svd(d, full_matrices=False)[2][0] if len(pts) > 1 else np.array([1.0, 0.0])
+    a, b = pts[np.argmin(d @ u)], pts[np.argmax(d @ u)]
+    ab = b - a
+    t = 0.0 if not ab.any() else float(np.clip((c - a) @ ab / (ab @ ab), 0.0, 1.0))
+    return bool(np.linalg.norm(a + t * ab - c) <= tol)
 
 
 def _deepest(world: ShelfWorld) -> float:

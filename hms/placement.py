@@ -262,17 +262,35 @@ def _stored_pose(pl) -> Pose:
 
 
 def _unstable(world, geom, library, profile, shelf, rounds: int = 3) -> set[str]:
-    """Objects that move in the rebuild test; repeated without them until the rest holds."""
-    from hms.physics import REST_TEST_MOTION, rebuild_test
+    """Objects the stored shelf cannot keep, found on the stored poses and dropped until the rest
+    holds (what the asset checks test, from the file):
 
-    out: set[str] = set()
-    for _ in range(rounds):
+    - objects the camera does not see at all (``hms.observe.unseen_objects``);
+    - objects that move when the shelf is rebuilt from its poses: over the rebuild test's steps,
+      or, the test extended while anything still moves, farther than ``AT_REST_MOTION`` /
+      ``AT_REST_TILT`` from the stored pose within ``AT_REST_SECONDS`` (slow topples);
+    - objects nothing carries, or piled higher than ``generation.max_pile``
+      (``hms.physics.supports``).
+
+    Dropping one may unsettle others (a pile's top loses its base), so the tests repeat on what
+    is left until it all holds; ``rounds`` is kept for callers, the loop ends when nothing moves.
+    """
+    from hms.observe import unseen_objects
+    from hms.physics import AT_REST_MOTION, AT_REST_TILT, REST_TEST_MOTION, rebuild_test, unsupported
+
+    out: set[str] = unseen_objects(geom, library, profile, shelf.objects)
+    for _ in range(len(shelf.objects) + 1):
         objs = [(o.id, library.get(o.model_id), o.scale, o.pose.position, o.pose.orientation)
                 for o in shelf.objects if o.id not in out]
-        moving = {r.key for r in rebuild_test(world, geom, library, profile.physics, objs) if r.moved > REST_TEST_MOTION}
-        if not moving:
+        if not objs:
             break
-        out |= moving
+        bad = {r.key for r in rebuild_test(world, geom, library, profile.physics, objs, extend=True)
+               if r.moved > REST_TEST_MOTION or r.drift > AT_REST_MOTION or r.turn > AT_REST_TILT}
+        if not bad:
+            bad = set(unsupported(library, objs, profile.generation.max_pile))
+        if not bad:
+            break
+        out |= bad
     return out
 
 

@@ -92,14 +92,15 @@ def test_reference_drop_settles_too(world, geom, ci_profile, ci_library):
     assert steps >= 8 * ci_profile.physics.min_settle_steps
 
 
-def test_place_house_keeps_every_model_once(world, ci_profile, ci_library):
+def test_place_house_keeps_every_model_once_a_shelf(world, ci_profile, ci_library):
     from tests.test_layout import _sample
 
     (house,), _ = _sample(ci_profile, ci_library, "train", 1, start=5)
     before = {o.id for o in house.objects()}
     stats = place_house(house, ci_library, ci_profile, world)
-    models = [o.model_id for o in house.objects()]
-    assert len(models) == len(set(models))
+    for _, s in house.shelves():  # a model may repeat across shelves of a house, never on one (hms.layout)
+        models = [o.model_id for o in s.objects]
+        assert len(models) == len(set(models))
     assert all(o.pose is not None for o in house.objects())
     assert stats["settled"] == sum(1 for _ in house.objects())
     assert {o.id for o in house.objects()} - before == set() or stats["topped_up"] > 0

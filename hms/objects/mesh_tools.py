@@ -17,7 +17,10 @@ from PIL import Image
 
 from hms.objects.library import ObjectModel, StablePose
 
-MAX_HULL_FACES = 300
+MAX_HULL_FACES = 300  # hulls with more faces are simplified (to within HULL_TOLERANCE)
+#: the visual mesh lies inside its collision hull to within this (m): half pybullet's collision
+#: margin of 1 mm around every hull, so the visual never pokes through the contact surface
+HULL_TOLERANCE = 0.0005
 MAX_VISUAL_FACES = 4000  # default budget of visual triangles (ObjectsConfig.max_visual_faces)
 #: a decimation is kept when the original's surface lies on average within this share of the
 #: bounding-box diagonal of it (sampled one-sided Hausdorff distance); good decimations measure
@@ -88,18 +91,32 @@ def face_front(R: np.ndarray, verts: np.ndarray) -> np.ndarray:
     return best
 
 
-def simple_hull(mesh: trimesh.Trimesh, max_faces: int = MAX_HULL_FACES) -> trimesh.Trimesh:
-    """The convex hull, decimated when large (scans give hulls of thousands of faces: slow stable
-    poses and contact tests for a sub-millimetre difference), and re-hulled so it stays convex."""
+def simple_hull(mesh: trimesh.Trimesh, max_faces: int = MAX_HULL_FACES,
+                tolerance: float = HULL_TOLERANCE) -> trimesh.Trimesh:
+    """The convex hull, simplified when it has more than ``max_faces`` faces (scans give hulls of
+    thousands: slow stable poses and contact tests), so that the mesh still lies inside it to
+    within ``tolerance``.
+
+    The simplified hull keeps a subset of the hull's vertices: Qhull's approximate hull (points
+    within ``tolerance`` of a facet count as inside), then every vertex still farther out than
+    ``tolerance`` added back. (Decimating the hull's faces instead, as before, cut corners off:
+    visual meshes stuck out of their hulls by up to 8 mm, and depth images disagreed with the
+    physics.) Round objects keep more vertices than flat-sided ones.
+    """
+    from scipy.spatial import ConvexHull
+
     hull = mesh.convex_hull
-    if len(hull.faces) > max_faces:
-        try:
-            small = hull.simplify_quadric_decimation(face_count=max_faces)
-            if len(small.vertices) >= 4:
-                hull = small.convex_hull
-        except Exception:  # no decimation backend: keep the full hull
-            pass
-    return hull
+    if len(hull.faces) <= max_faces:
+        return hull
+    pts = np.asarray(hull.vertices, dtype=np.float64)
+    keep = ConvexHull(pts, qhull_options=f"Qt W{tolerance:.9f}").vertices
+    for _ in range(50):
+        eq = ConvexHull(pts[keep]).equations
+        far = np.flatnonzero((pts @ eq[:, :3].T + eq[:, 3]).max(axis=1) > tolerance)
+        if not len(far):
+            break
+        keep = np.union1d(keep, far)
+    return trimesh.Trimesh(pts[keep]).convex_hull
 
 
 def weld_map(mesh: trimesh.Trimesh) -> np.ndarray:
