@@ -204,6 +204,56 @@ class SplitConfig(_Strict):
     plant_attempts: Annotated[int, Field(ge=1, le=1000)] = 12
 
 
+class ModelSpec(_Strict):
+    """One model the training stage trains (see hms.learning.config.ModelConfig for the values)."""
+
+    #: hms, no_message_passing, no_object_label, no_object_image, context_vector
+    variant: str = "hms"
+    #: glove (GloVe 6B 50-d) or minilm (the all-MiniLM-L6-v2 sentence encoder)
+    text_encoder: str = "glove"
+    #: small (a 4-layer CNN), resnet18 (the paper's, from scratch), efficientnet_lite0 (ImageNet)
+    backbone: str = "small"
+    #: pretrained backbone fixed, its crop features computed once and cached
+    frozen_backbone: bool = False
+
+
+def _default_models() -> dict[str, ModelSpec]:
+    return {
+        "hms": ModelSpec(),
+        "hms_no_message_passing": ModelSpec(variant="no_message_passing"),
+        "hms_no_object_label": ModelSpec(variant="no_object_label"),
+        "hms_no_object_image": ModelSpec(variant="no_object_image"),
+        "hms_context_vector": ModelSpec(variant="context_vector"),
+        "hms_minilm": ModelSpec(text_encoder="minilm"),
+        "hms_frozen_efficientnet": ModelSpec(backbone="efficientnet_lite0", frozen_backbone=True),
+    }
+
+
+class TrainingConfig(_Strict):
+    """The models of Table I and how they are trained."""
+
+    #: the schedule: paper (50 epochs x 100 batches x 10 graphs), quick or ci (shorter)
+    schedule: Literal["paper", "quick", "ci"] = "quick"
+    #: cpu, or cuda (refused with a clear error where no GPU is present)
+    device: Literal["cpu", "cuda"] = "cpu"
+    #: torch threads while training (0: torch's default)
+    threads: Annotated[int, Field(ge=0, le=64)] = 0
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
+    #: name -> model; every one is trained and gets a Table I row
+    models: dict[str, ModelSpec] = Field(default_factory=_default_models)
+
+    @model_validator(mode="after")
+    def _names(self) -> "TrainingConfig":
+        import re
+
+        for name in self.models:
+            if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]*", name):
+                raise ValueError(f"models: {name!r} is not a plain name (letters, digits, _ and -)")
+        if not self.models:
+            raise ValueError("models: at least one model")
+        return self
+
+
 class Profile(_Strict):
     """A whole run profile. ``name`` must match the file name."""
 
@@ -218,6 +268,7 @@ class Profile(_Strict):
     render: RenderConfig = RenderConfig()
     detector: DetectorConfig = DetectorConfig()
     split: SplitConfig = SplitConfig()
+    training: TrainingConfig = TrainingConfig()
     #: the file it was loaded from (worker processes reload it from there)
     _source: str = PrivateAttr(default="")
 
@@ -373,4 +424,11 @@ def load_profile(name_or_path: str | Path) -> Profile:
     unknown = sorted(set(profile.generation.stackable_categories) - set(load_categories()))
     if unknown:
         raise ConfigError(f"invalid profile {path}:\n  generation.stackable_categories: unknown categor(y/ies) {unknown}")
+    from hms.learning.config import model_config_of
+
+    for name, spec in profile.training.models.items():
+        try:
+            model_config_of(spec)
+        except ConfigError as e:  # "model.backbone: unknown value ..." -> the profile's key
+            raise ConfigError(f"invalid profile {path}:\n  training.models.{name}.{str(e).removeprefix('model.')}") from None
     return profile

@@ -19,7 +19,7 @@ from hms.objects.library import ObjectLibrary
 from hms.paths import assets_dir, profile_dir
 from hms.priors import load_priors
 from hms.scene_graph import House, read_houses, write_houses
-from hms.shards import ProgressFn, Shard, StageResult, run_shards
+from hms.shards import ProgressFn, Shard, StageResult, run_shards, verify_shards
 
 SPLITS = ("train", "test")
 
@@ -64,9 +64,18 @@ def _library(profile: Profile) -> ObjectLibrary:
     return _cached_library(str(root), path.stat().st_mtime)
 
 
-def _per_house(shard: Shard, fn, seconds_key: str) -> dict:
+def _render_files(profile: Profile, houses: list[House]) -> list[Path]:
+    """The layer and preview files the renders stage wrote for ``houses``."""
+    root = profile_dir(profile.name)
+    return [root / s.render[k] for h in houses for _, s in h.shelves() if s.render for k in ("layers", "preview")]
+
+
+def _per_house(shard: Shard, fn, seconds_key: str, files=None) -> dict:
     """The body of a house-by-house worker: read the upstream shard, run ``fn(house, library,
-    profile)`` on every house (it edits the house and returns counts), write the shard."""
+    profile)`` on every house (it edits the house and returns counts), write the shard.
+    ``files(profile, houses)``: the other files ``fn`` wrote (for the shard's record)."""
+    from hms.shards import FILES
+
     profile = _cached_profile(shard.profile_ref)
     library = _library(profile)
     _, houses = read_houses(shard.inputs[0])
@@ -76,7 +85,10 @@ def _per_house(shard: Shard, fn, seconds_key: str) -> dict:
         stats.update(fn(h, library, profile))
     stats[seconds_key] = time.perf_counter() - t0
     write_houses(shard.output, houses, _meta(shard, profile, shard_ranges(profile, shard.split)[shard.index]))
-    return dict(stats)
+    out = dict(stats)
+    if files is not None:
+        out[FILES] = files(profile, houses)
+    return out
 
 
 def _meta(shard: Shard, profile: Profile, houses: range) -> dict:
@@ -225,6 +237,13 @@ def _renderer(profile: Profile):
     return _RENDERER
 
 
+#: the renders stage's own files in renders/<split>/: a folder per house, a layer file and a
+#: preview per shelf (what prune_stale may remove when no shard lists them)
+HOUSE_RENDERS = ("[a-z]*_[0-9][0-9][0-9][0-9][0-9]/s[0-9]*.npz", "[a-z]*_[0-9][0-9][0-9][0-9][0-9]/s[0-9]*.png")
+#: the dataset stage's scene graphs in dataset/<split>/
+HOUSE_FILES = ("[a-z]*_[0-9][0-9][0-9][0-9][0-9].json",)
+
+
 def render_shards(profile: Profile) -> list[Shard]:
     return _chained_shards(profile, "renders", "placements", "object_placements", ("render", "detector"),
                            upstream_shards=placement_shards)
@@ -234,12 +253,12 @@ def _render_worker(shard: Shard) -> dict:
     from hms.dataset import render_house
 
     return _per_house(shard, lambda h, library, profile: render_house(h, library, profile, _renderer(profile)),
-                      "render_seconds")
+                      "render_seconds", files=_render_files)
 
 
 def build_renders(profile: Profile, progress: ProgressFn | None = None) -> StageResult:
     """Render every shelf as depth layers; visibility, detections, occluders, crops (sharded)."""
-    return run_shards(render_shards(profile), _render_worker, profile.worker_count(), progress)
+    return run_shards(render_shards(profile), _render_worker, profile.worker_count(), progress, prune=HOUSE_RENDERS)
 
 
 # --- train/test split ----------------------------------------------------------------------
@@ -276,7 +295,9 @@ def _split_worker(shard: Shard) -> dict:
 
     meta = _meta(shard, profile, shard_ranges(profile, shard.split)[shard.index])
     atomic_write_text(shard.output, _dumps({"meta": meta, "houses": entries}, indent=None))
-    return dict(stats)
+    from hms.shards import FILES
+
+    return {**stats, FILES: [stage_dir(profile, "dataset", shard.split) / e["file"] for e in entries]}
 
 
 def build_split(profile: Profile, progress: ProgressFn | None = None) -> StageResult:
@@ -285,7 +306,7 @@ def build_split(profile: Profile, progress: ProgressFn | None = None) -> StageRe
     from hms.split import held_out_models, held_out_set
     from hms.scene_graph import dumps
 
-    result = run_shards(split_shards(profile), _split_worker, profile.worker_count(), progress)
+    result = run_shards(split_shards(profile), _split_worker, profile.worker_count(), progress, prune=HOUSE_FILES)
     lib = _library(profile)
     index = {"profile": profile.name, "seed": profile.seed, "held_out": held_out_models(lib, profile),
              "held_out_with_variants": sorted(held_out_set(lib, profile))}
@@ -308,3 +329,26 @@ def load_dataset(profile: Profile, split: str) -> list[House]:
                             "dataset shard")
         out += [read_record(stage_dir(profile, "dataset", split) / f, House.from_dict, "house") for f in files]
     return out
+
+
+# --- every file of a stage against its shards' records -------------------------------------
+
+STAGE_SHARDS = {"layouts": layout_shards, "placements": placement_shards, "renders": render_shards,
+                "dataset": split_shards}
+
+
+def check_files(profile: Profile, stage: str) -> tuple[list[str], dict]:
+    """Every file a stage wrote (all of them, not a sample) against its shards' records:
+    (problems, summary). Each problem names the file and ends with the command that regenerates
+    exactly the shards with missing or corrupt files (a plain rerun)."""
+    hint = f"rerun `hms run --profile {profile.source}` to regenerate"
+    if stage == "objects":
+        from hms.objects.build import library_file_problems
+
+        problems = library_file_problems(profile, hint=hint)
+        return problems, {"problems": len(problems)}
+    try:
+        shards = STAGE_SHARDS[stage](profile)
+    except FileNotFoundError as e:  # its upstream is missing or out of date
+        return [f"{e}"], {"shards": 0, "files": 0}
+    return verify_shards(shards, hint)

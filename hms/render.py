@@ -178,6 +178,14 @@ class ModelStage:
     Models are keyed by file and modification time, but pybullet caches OBJ parses by file name
     for the process's life: a mesh rewritten in place is seen by new processes only (each stage
     spawns its workers anew).
+
+    TinyRenderer keeps state in a body between renders: every render in which the body is visible
+    flips it, and the next render of the same pose differs (a pixel or two a colour level off) from
+    the one before, in a 2-cycle (renders with the body hidden leave it alone). So that an image
+    does not depend on how often the process rendered that model before (which shelves it was
+    given: scheduling, shard size, worker count), each body's visible renders are counted and an
+    odd count is made even by a 1x1 render before the next shot: every shot sees the state of a
+    freshly loaded body, as a fresh world does (issue 9 item 1).
     """
 
     def __init__(self, capacity: int) -> None:
@@ -187,6 +195,7 @@ class ModelStage:
         self.capacity = capacity
         self._bodies: OrderedDict[str, tuple[int, list[tuple[int, list[float]]]]] = OrderedDict()
         self._shown: tuple[int, list] | None = None  # the visible body and its shapes
+        self._renders: dict[int, int] = {}  # visible renders of each body (see the class doc)
 
     def close(self) -> None:
         if self.client._client >= 0:
@@ -209,6 +218,7 @@ class ModelStage:
         while len(self._bodies) > self.capacity:
             _, (old, _) = self._bodies.popitem(last=False)
             c.removeBody(old)
+            self._renders.pop(old, None)
         return body, shapes
 
     def _set_alpha(self, body: int, shapes, visible: bool) -> None:
@@ -221,14 +231,23 @@ class ModelStage:
             self._shown = None
 
     def show_only(self, library: ObjectLibrary, model_id: str, scale: float, position, orientation, cam: "Camera") -> list[float]:
-        """Make one object the only visible one; returns the view matrix to render it with."""
+        """Make one object the only visible one; returns the view matrix to render it with.
+
+        The caller renders exactly once with this client before the next ``show_only``."""
         self.hide_all()
         body, shapes = self._body(library, model_id)
         self.client.resetBasePositionAndOrientation(body, [float(v) / scale for v in position], list(orientation))
         self._set_alpha(body, shapes, True)
         self._shown = (body, shapes)
         V = np.asarray(cam.view, dtype=np.float64).reshape(4, 4).T @ np.diag([scale, scale, scale, 1.0])
-        return [float(v) for v in V.T.reshape(-1)]
+        view = [float(v) for v in V.T.reshape(-1)]
+        n = self._renders.get(body, 0)
+        if n % 2:  # bring the body back to the state of a fresh one (see the class doc)
+            self.client.getCameraImage(1, 1, view, cam.projection, renderer=self.p.ER_TINY_RENDERER,
+                                       flags=self.p.ER_NO_SEGMENTATION_MASK)
+            n += 1
+        self._renders[body] = n + 1  # the caller's shot
+        return view
 
 
 class ShelfRenderer:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import multiprocessing as mp
+import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
@@ -82,12 +83,142 @@ def stored_digest(path: Path) -> str | None:
         return None
 
 
+#: a worker's stats may carry, under this key, the paths of the files it wrote besides its output
+FILES = "_files"
+
+
+def record_path(output: Path) -> Path:
+    """The shard's record of every file it wrote (its output included), with their digests."""
+    return output.with_name(output.stem + ".files.json")
+
+
+def _write_record(shard: "Shard", files) -> None:
+    from hms.io import atomic_write_text
+
+    base = shard.output.parent
+    listed = {}
+    for f in sorted({Path(f) for f in files} | {shard.output}):
+        rel = Path(os.path.relpath(Path(f).resolve(), base.resolve())).as_posix()
+        listed[rel] = file_digest(Path(f))
+    record = {"shard": shard.name, "input_digest": shard.input_digest(), "files": listed}
+    atomic_write_text(record_path(shard.output), json.dumps(record, sort_keys=True, indent=1) + "\n")
+
+
+def record_files(output: Path) -> list[Path]:
+    """The files a shard's record lists (empty when it has no readable record)."""
+    try:
+        files = json.loads(record_path(output).read_text())["files"]
+        return [output.parent / rel for rel in files]
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
+
+
+def verify_record(output: Path, expected_digest: str | None = None) -> list[str]:
+    """Problems with a shard's files, all of them checked (none: the shard is intact): its record
+    missing or unreadable, its output of other inputs than the record says, a listed file missing
+    or with other bytes than were written."""
+    rec = record_path(output)
+    try:
+        record = json.loads(rec.read_text())
+        files, digest = dict(record["files"]), record["input_digest"]
+    except FileNotFoundError:
+        return [f"{rec} is missing (the record of the files of {output.name})"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return [f"{rec} is corrupt (not a record of files)"]
+    problems = []
+    if expected_digest is not None and digest != expected_digest:
+        problems.append(f"{rec} records other inputs than the current profile's")
+    for rel, want in sorted(files.items()):
+        f = output.parent / rel
+        try:
+            got = file_digest(f)
+        except FileNotFoundError:
+            problems.append(f"{f} is missing")
+            continue
+        except OSError as e:
+            problems.append(f"{f} is unreadable ({e.strerror})")
+            continue
+        if got != want:
+            problems.append(f"{f} is corrupt (its bytes differ from those written)")
+    return problems
+
+
+def verify_shards(shards: list["Shard"], hint: str) -> tuple[list[str], dict]:
+    """Every file of every shard against its record: (problems, summary). ``hint`` ends each
+    problem (what to run to regenerate)."""
+    problems, files = [], 0
+    for s in shards:
+        files += len(record_files(s.output))
+        problems += [f"{p}: {hint}" for p in verify_record(s.output, s.input_digest())]
+    return problems, {"shards": len(shards), "files": files}
+
+
+#: every stage's shard files (data, stats, record) in its folders
+SHARD_FILES = "shard-[0-9]*.json"
+
+
+def _folders(shards: list["Shard"]) -> list[Path]:
+    return sorted({s.output.parent for s in shards})
+
+
+def clean_temporaries(shards: list["Shard"], temp_dirs: bool = False) -> list[Path]:
+    """Remove what an interrupted run (kill -9, a full disk) left in the stage's own folders: the
+    temporary files of atomic writes (``.<name>.XXXX.tmp``, hms.io) and, with ``temp_dirs``, the
+    hidden temporary folders of model writes (``.<model>.XXXX``, hms.objects.mesh_tools). Run at
+    a stage's start, when no writer of the stage is alive."""
+    import shutil
+
+    removed = []
+    for folder in _folders(shards):
+        if not folder.is_dir():
+            continue
+        for f in folder.rglob(".*.tmp"):
+            if f.is_file():
+                f.unlink(missing_ok=True)
+                removed.append(f)
+        if temp_dirs:
+            for d in folder.glob(".*"):
+                if d.is_dir() and not d.is_symlink():
+                    shutil.rmtree(d, ignore_errors=True)
+                    removed.append(d)
+    return removed
+
+
+def prune_stale(shards: list["Shard"], patterns: tuple[str, ...] = ()) -> list[Path]:
+    """Remove the stage's files that no current shard lists (a profile shrunk: fewer houses,
+    fewer shards, fewer models): in the shards' folders, only files matching ``SHARD_FILES`` or
+    one of ``patterns`` (globs relative to a shard's folder, the stage's own naming), then their
+    folders left empty. Run after every shard of the stage is done."""
+    keep = set()
+    for s in shards:
+        keep |= {s.output, stats_path(s.output), record_path(s.output), *record_files(s.output)}
+    keep = {Path(os.path.abspath(k)) for k in keep}
+    removed = []
+    for folder in _folders(shards):
+        for pattern in (SHARD_FILES, *patterns):
+            for f in sorted(folder.glob(pattern)):
+                if f.is_file() and not f.is_symlink() and Path(os.path.abspath(f)) not in keep:
+                    f.unlink()
+                    removed.append(f)
+        for d in sorted({f.parent for f in removed if f.parent != folder and f.parent.parent == folder}):
+            try:
+                d.rmdir()  # only when empty
+            except OSError:
+                pass
+    return removed
+
+
+def _intact(shard: "Shard") -> bool:
+    return stored_digest(shard.output) == shard.input_digest() and not verify_record(shard.output, shard.input_digest())
+
+
 @dataclass
 class StageResult:
     ran: list[str] = field(default_factory=list)
     reused: list[str] = field(default_factory=list)
     stats: dict[str, float] = field(default_factory=dict)
     seconds: float = 0.0
+    pruned: list[str] = field(default_factory=list)  # stale files removed (see prune_stale)
 
     def add_stats(self, stats: dict) -> None:
         for k, v in stats.items():
@@ -97,7 +228,9 @@ class StageResult:
 def _run_one(worker: Callable[[Shard], dict], shard: Shard) -> dict:
     """Run a shard and write its stats beside its data file, in the worker (so that a failing
     sibling shard cannot leave a finished one without them)."""
+    record_path(shard.output).unlink(missing_ok=True)  # no record until every file is written
     stats = worker(shard)
+    _write_record(shard, stats.pop(FILES, ()))
     _save_stats(shard.output, stats)
     return stats
 
@@ -107,18 +240,26 @@ def run_shards(
     worker: Callable[[Shard], dict],
     workers: int,
     progress: ProgressFn | None = None,
+    prune: tuple[str, ...] = (),
+    temp_dirs: bool = False,
 ) -> StageResult:
     """Run ``worker(shard)`` for every shard that is not up to date; returns summed stats.
 
     ``worker`` must be a module-level function (it is sent to other processes) that writes
     ``shard.output`` atomically with ``meta.input_digest == shard.input_digest()`` and returns a
-    dict of numeric statistics.
+    dict of numeric statistics, plus under ``FILES`` the other files it wrote (inside the output's
+    folder). Then the shard's record (``record_path``) lists every file with its sha256; a shard
+    is reused only when its output is current and every listed file has the recorded bytes.
+
+    At the start, temporaries of interrupted runs are removed (``clean_temporaries``); at the end,
+    files of the stage that no shard lists any more (``prune_stale`` with ``prune``).
     """
     t0 = time.perf_counter()
     result = StageResult()
+    clean_temporaries(shards, temp_dirs)
     todo = []
     for s in shards:
-        if stored_digest(s.output) == s.input_digest():
+        if _intact(s):  # its output current and every file it wrote as it was written
             result.reused.append(s.name)
             result.add_stats(_load_stats(s.output))
         else:
@@ -151,5 +292,6 @@ def run_shards(
                     if progress:
                         progress(done, total, s.name)
     result.ran.sort()
+    result.pruned = [str(p) for p in prune_stale(shards, prune)]
     result.seconds = time.perf_counter() - t0
     return result

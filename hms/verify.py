@@ -45,7 +45,10 @@ def check_library(library: ObjectLibrary, categories: set[str], min_per_category
                     problems.append(f"{m.id}: missing file {rel}")
             if not m.stable_poses or abs(sum(s.probability for s in m.stable_poses) - 1.0) > 1e-3:
                 problems.append(f"{m.id}: stable pose probabilities do not sum to 1")
-            col = client.createCollisionShape(p.GEOM_MESH, fileName=str(library.path(m.collision_mesh)))
+            try:  # pybullet raises on a file it cannot read (it never returns -1 here)
+                col = client.createCollisionShape(p.GEOM_MESH, fileName=str(library.path(m.collision_mesh)))
+            except p.error:
+                col = -1
             if col < 0:
                 problems.append(f"{m.id}: pybullet cannot load its collision mesh")
     finally:

@@ -120,3 +120,23 @@ def split_rules(hms: HMSProfile) -> AssetCheckResult:
     held = held_out_set(load_library(profile), profile)
     houses = {split: load_dataset(profile, split) for split in SPLITS}
     return _result(*check_split(houses, held, profile.detector.min_visible))
+
+
+def _files_check(asset: str, stage: str):
+    """An asset check that every file the stage wrote has the bytes its shard's record lists."""
+
+    @asset_check(asset=asset, name="files_intact", description=f"Every file of the {stage} stage (all of them, "
+                 "not a sample) exists with the sha256 its shard's record lists; a missing or corrupt file is named, "
+                 "and a plain rerun regenerates exactly its shard.")
+    def files_intact(hms: HMSProfile) -> AssetCheckResult:
+        from hms.generation import check_files
+
+        return _result(*check_files(hms.load(), stage))
+
+    files_intact.__name__ = f"{stage}_files_intact"
+    return files_intact
+
+
+FILE_CHECKS = [_files_check(a, s) for a, s in (("object_library", "objects"), ("storage_layouts", "layouts"),
+                                                ("object_placements", "placements"), ("renders", "renders"),
+                                                ("dataset_split", "dataset"))]

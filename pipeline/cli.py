@@ -6,6 +6,8 @@
     hms profiles                                  list and validate the run profiles
     hms objects --profile ci [--json]             list the object library
     hms show-shelf --profile ci --house test_00000    a PNG of a shelf with detections and the target
+    hms tables --profile ci                       print Table I
+    hms mlflow --profile ci                       the MLflow UI of the training runs on http://127.0.0.1:5000
 
 Runs go through the Dagster instance of the repository's ``dagster.yaml`` (storage under
 ``runs/dagster``; ``HMS_DAGSTER_HOME`` points elsewhere), so they show up in ``hms dev``.
@@ -164,11 +166,14 @@ def cmd_run(args) -> int:
         resources={"hms": HMSProfile(profile=profile.source)},
         loggers={"console": _console_logger()},
     )
+    instance = _instance()
+    for run_id in fail_abandoned_runs(instance):
+        print(f"hms run: run {run_id} was killed (its process is gone); marked failed", file=sys.stderr)
     result = run_defs.resolve_job_def(job_name).execute_in_process(
-        instance=_instance(),
+        instance=instance,
         run_config={"loggers": {"console": {"config": {"log_level": log_level}}}},
         raise_on_error=False,
-        tags={"hms/profile": profile.name},
+        tags={"hms/profile": profile.name, **_process_tags()},
     )
     checks = [e.event_specific_data for e in result.all_events if e.event_type_value == "ASSET_CHECK_EVALUATION"]
     for e in result.all_events:
@@ -207,6 +212,46 @@ def cmd_run(args) -> int:
     return 0
 
 
+def _process_tags() -> dict[str, str]:
+    """Tags naming the process that runs a run, so that a later ``hms run`` can tell a killed run
+    (kill -9, a lost machine: Dagster never hears of its end) from one still going."""
+    import socket
+
+    return {"hms/host": socket.gethostname(), "hms/pid": str(os.getpid())}
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:  # a reused pid: alive only if it is still an hms run
+        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+        return b"hms" in cmdline or b"pipeline" in cmdline
+    except OSError:
+        return True
+
+
+def fail_abandoned_runs(instance) -> list[str]:
+    """Mark failed the runs of this instance that are still STARTED (or STARTING) but whose
+    ``hms run`` process on this machine is gone; returns their ids. Runs without the process tags
+    (launched otherwise, e.g. from ``hms dev``) are left to Dagster's own run monitoring."""
+    from dagster import DagsterRunStatus, RunsFilter
+
+    tags = _process_tags()
+    gone = []
+    runs = instance.get_runs(filters=RunsFilter(statuses=[DagsterRunStatus.STARTED, DagsterRunStatus.STARTING],
+                                                tags={"hms/host": tags["hms/host"]}))
+    for run in runs:
+        pid = run.tags.get("hms/pid", "")
+        if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+            instance.report_run_failed(run, message=f"the hms run process ({pid}) is gone: killed or lost")
+            gone.append(run.run_id)
+    return gone
+
+
 def cmd_dev(args) -> int:
     root = repo_root()
     env = dict(os.environ, DAGSTER_HOME=str(_dagster_home()))
@@ -217,6 +262,42 @@ def cmd_dev(args) -> int:
     # a job started in the background inherits an ignored SIGINT: restore the default handlers in
     # the child (dagster dev shuts down on SIGINT) and forward SIGINT/SIGTERM from this process
     proc = subprocess.Popen(cmd, cwd=root, env=env, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+
+    def forward(signum, frame):
+        proc.send_signal(signal.SIGINT)
+
+    signal.signal(signal.SIGINT, forward)
+    signal.signal(signal.SIGTERM, forward)
+    return proc.wait()
+
+
+def cmd_tables(args) -> int:
+    from hms.learning.stage import tables_dir
+
+    profile = load_profile(args.profile)
+    path = tables_dir(profile) / "table1.md"
+    if not path.exists():
+        raise FileNotFoundError(f"{path} is missing: materialise table1 first (hms run --profile {profile.name} "
+                                "--select +table1)")
+    print(path.read_text().rstrip())
+    print(f"\n(CSV and LaTeX beside it: {path.parent})", file=sys.stderr)
+    return 0
+
+
+def cmd_mlflow(args) -> int:
+    from hms.learning.stage import mlflow_uri
+
+    profile = load_profile(args.profile)
+    uri = mlflow_uri(profile)
+    from hms.paths import profile_dir
+
+    artifacts = profile_dir(profile.name) / "mlflow" / "artifacts"
+    cmd = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri, "--default-artifact-root",
+           str(artifacts), "--host", "127.0.0.1", "--port", str(args.port)]
+    print(f"hms mlflow: MLflow UI of profile {profile.name} on http://127.0.0.1:{args.port} "
+          "(Ctrl-C or SIGTERM stops it)", file=sys.stderr)
+    proc = subprocess.Popen(cmd, env=dict(os.environ, MLFLOW_ENABLE_TELEMETRY="false", DO_NOT_TRACK="true"),
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL), start_new_session=False)
 
     def forward(signum, frame):
         proc.send_signal(signal.SIGINT)
@@ -423,6 +504,16 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--json", action="store_true", help="print a JSON list (keys id, category, description, source, status, ...)")
     o.add_argument("--markdown", action="store_true", help="print docs/OBJECTS.md (models, sources, licences)")
     o.set_defaults(fn=cmd_objects)
+    t = sub.add_parser("tables", help="print Table I of a profile (runs/<profile>/tables/)")
+    t.add_argument("--profile", default="quick")
+    t.set_defaults(fn=cmd_tables)
+
+    m = sub.add_parser("mlflow", help="serve the MLflow UI of a profile's training runs on 127.0.0.1")
+    m.add_argument("--profile", default="quick")
+    m.add_argument("--port", type=_int_in(*PORT_RANGE), default=5000,
+                   help=f"port on 127.0.0.1, {PORT_RANGE[0]}..{PORT_RANGE[1]} (default 5000)")
+    m.set_defaults(fn=cmd_mlflow)
+
     sh = sub.add_parser("show-shelf", help="write a PNG of a shelf as the agent sees it (detections boxed, target marked)")
     sh.add_argument("--profile", default="quick")
     sh.add_argument("--house", required=True, help="house id, e.g. test_00000 (see runs/<profile>/dataset/index.json)")

@@ -20,7 +20,8 @@ def test_ci_run_materialises_everything_and_checks_pass(ci_run):
     assert keys == {"object_library"}
     evaluations = [e.event_specific_data for e in ci_run.all_events if e.event_type_value == "ASSET_CHECK_EVALUATION"]
     assert {ev.asset_check_key.name for ev in evaluations} == {
-        "library_complete", "layouts_valid", "placements_verified", "visibility_consistent", "split_rules"}
+        "library_complete", "layouts_valid", "placements_verified", "visibility_consistent", "split_rules", "files_intact"}
+    assert sum(ev.asset_check_key.name == "files_intact" for ev in evaluations) == 5  # one per stage
     assert all(ev.passed for ev in evaluations), [(ev.asset_check_key.name, ev.metadata) for ev in evaluations]
 
 
@@ -78,9 +79,27 @@ def test_corrupt_shard_is_regenerated_and_reading_it_names_the_file(ci_run, ci_p
 
 
 def test_no_temporary_files_are_left_behind(ci_run, ci_profile):
+    """After a run every file under the stage folders is one a shard's record lists (or the
+    shard's stats and record, the library's and the dataset's index): no temporaries, no hidden
+    half-written model folders, nothing unaccounted for. (Temporaries of killed runs:
+    tests/test_faults.py.)"""
+    from hms.generation import STAGE_SHARDS
+    from hms.objects.build import library_shard_outputs, load_library
     from hms.paths import profile_dir
+    from hms.shards import record_files, record_path, stats_path
 
-    assert not list(profile_dir(ci_profile.name).rglob("*.tmp"))
+    root = profile_dir(ci_profile.name)
+    assert not list(root.rglob("*.tmp"))
+    stages = [root / d for d in ("objects", "layouts", "placements", "renders", "dataset")]
+    assert not [p for d in stages for p in d.rglob(".*")]
+    outputs = library_shard_outputs(ci_profile, load_library(ci_profile))
+    outputs += [s.output for stage in STAGE_SHARDS.values() for s in stage(ci_profile)]
+    listed = {root / "objects" / "library.json", root / "objects" / "library.digest", root / "dataset" / "index.json"}
+    for out in outputs:
+        listed |= {stats_path(out), record_path(out), *record_files(out)}
+    assert out in listed and len(listed) > 500
+    files = {p for d in stages for p in d.rglob("*") if p.is_file()}
+    assert sorted(files - listed) == []
 
 
 def test_missing_upstream_gives_a_clear_error(runs_dir, profile_file):

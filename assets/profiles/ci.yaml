@@ -10,3 +10,5 @@ generation:
   train_graphs: 4
   test_graphs: 2
   graphs_per_shard: 2
+training:
+  schedule: ci

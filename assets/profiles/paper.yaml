@@ -9,3 +9,5 @@ generation:
   train_graphs: 1000
   test_graphs: 500
   graphs_per_shard: 20
+training:
+  schedule: paper

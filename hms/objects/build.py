@@ -8,13 +8,17 @@ from typing import Callable
 from hms.config import ConfigError, Profile
 from hms.io import atomic_write_text, read_json
 from hms.objects.library import ObjectLibrary, ObjectModel
-from hms.shards import Shard, run_shards
+from hms.shards import FILES, Shard, run_shards
 from hms.paths import profile_dir
 from hms.priors import load_categories
 
 
 def library_dir(profile: Profile) -> Path:
     return profile_dir(profile.name) / "objects"
+
+
+#: the library stage's own files in objects/<source>/: a shard per category, a folder per model
+MODEL_FILES = ("[a-z]*.json", "*/*.obj", "*/*.mtl", "*/*.png")
 
 
 def build_library(profile: Profile, progress: Callable[[int, int], None] | None = None) -> ObjectLibrary:
@@ -30,8 +34,10 @@ def build_library(profile: Profile, progress: Callable[[int, int], None] | None 
 
         digest += "|" + file_digest(assets_dir() / CATALOGUE)[:16] + file_digest(assets_dir() / SOURCES)[:16]
     stamp = root / "library.digest"
-    if stamp.exists() and stamp.read_text() == digest and (root / ObjectLibrary.FILE).exists():
-        return ObjectLibrary.load(root)
+    if stamp.exists() and (root / ObjectLibrary.FILE).exists() and stamp.read_text() == _stamp(digest, root):
+        lib = ObjectLibrary.load(root)
+        if not library_file_problems(profile, lib):  # every shard's files as written
+            return lib
     stamp.unlink(missing_ok=True)  # an interrupted rebuild must not leave a stamp that claims it is done
     categories = load_categories()
     if profile.objects.source == "procedural":
@@ -40,7 +46,8 @@ def build_library(profile: Profile, progress: Callable[[int, int], None] | None 
                   profile.digest("objects", "seed"), profile.source)
             for cat in sorted(categories)
         ]
-        run_shards(shards, _procedural_worker, profile.worker_count(), (lambda d, t, m: progress(d, t)) if progress else None)
+        run_shards(shards, _procedural_worker, profile.worker_count(), (lambda d, t, m: progress(d, t)) if progress else None,
+                   prune=MODEL_FILES, temp_dirs=True)
         models = [ObjectModel.from_dict(m) for s in shards for m in read_json(s.output)["models"]]
         lib = ObjectLibrary(root=root, models=models)
     else:
@@ -59,7 +66,8 @@ def build_library(profile: Profile, progress: Callable[[int, int], None] | None 
                   profile.digest("objects", "seed"), profile.source)
             for cat in sorted({e.category for e in entries})
         ]
-        run_shards(shards, _catalogue_worker, profile.worker_count(), (lambda d, t, m: progress(d, t)) if progress else None)
+        run_shards(shards, _catalogue_worker, profile.worker_count(), (lambda d, t, m: progress(d, t)) if progress else None,
+                   prune=MODEL_FILES, temp_dirs=True)
         models, skipped = [], {}
         for s in shards:
             data = read_json(s.output)
@@ -70,8 +78,42 @@ def build_library(profile: Profile, progress: Callable[[int, int], None] | None 
 
         write_contact_sheets(lib)
     lib.save()
-    atomic_write_text(stamp, digest)
+    atomic_write_text(stamp, _stamp(digest, root))
     return lib
+
+
+def _stamp(digest: str, root: Path) -> str:
+    """The library's stamp: its inputs' digest and the digest of ``library.json`` as written."""
+    from hms.shards import file_digest
+
+    lib = root / ObjectLibrary.FILE
+    return f"{digest}|{ObjectLibrary.FILE}={file_digest(lib) if lib.exists() else '-'}"
+
+
+def library_shard_outputs(profile: Profile, lib: ObjectLibrary) -> list[Path]:
+    """The shard files of a built library: one per category of its models (and skipped ones)."""
+    root = library_dir(profile)
+    cats = {m.category for m in lib.models}
+    return [root / profile.objects.source / f"{c}.json" for c in sorted(cats)]
+
+
+def library_file_problems(profile: Profile, lib: ObjectLibrary | None = None, hint: str = "") -> list[str]:
+    """Every file of the library against its shards' records and its stamp (all files)."""
+    from hms.shards import verify_record
+
+    root = library_dir(profile)
+    tail = f": {hint}" if hint else ""
+    try:
+        lib = lib or ObjectLibrary.load(root)
+    except (OSError, ValueError, KeyError, TypeError):
+        return [f"{root / ObjectLibrary.FILE} is missing or corrupt{tail}"]
+    problems = []
+    stamp = root / "library.digest"
+    if not stamp.exists() or not stamp.read_text().endswith(_stamp("", root)):
+        problems.append(f"{root / ObjectLibrary.FILE} differs from the library that was built{tail}")
+    for out in library_shard_outputs(profile, lib):
+        problems += [f"{p}{tail}" for p in verify_record(out)]
+    return problems
 
 
 def _procedural_worker(shard: Shard) -> dict:
@@ -88,7 +130,7 @@ def _procedural_worker(shard: Shard) -> dict:
     models = [generate_model(shard.split, i, profile.seed, root, label) for i in range(profile.objects.variants_per_category)]
     meta = {"stage": "objects", "category": shard.split, "input_digest": shard.input_digest()}
     atomic_write_text(shard.output, dumps({"meta": meta, "models": [asdict(m) for m in models]}, indent=None))
-    return {"models": len(models)}
+    return {"models": len(models), FILES: _model_files(root, models)}
 
 
 def _catalogue_worker(shard: Shard) -> dict:
@@ -119,7 +161,13 @@ def _catalogue_worker(shard: Shard) -> dict:
     meta = {"stage": "objects", "category": shard.split, "input_digest": shard.input_digest()}
     atomic_write_text(shard.output, dumps({"meta": meta, "models": [asdict(m) for m in models], "skipped": skipped},
                                           indent=None))
-    return {"models": len(models), "skipped": len(skipped)}
+    return {"models": len(models), "skipped": len(skipped), FILES: _model_files(root, models)}
+
+
+def _model_files(root: Path, models) -> list[Path]:
+    """Every file in the folders of the models' meshes (meshes, materials, textures)."""
+    folders = {(root / m.visual_mesh).parent for m in models} | {(root / m.collision_mesh).parent for m in models}
+    return sorted(f for d in folders for f in d.iterdir() if f.is_file())
 
 
 def load_library(profile: Profile) -> ObjectLibrary:

@@ -240,28 +240,34 @@ def write_model_meshes(mesh: trimesh.Trimesh, out_dir: Path) -> dict:
     final_dir = out_dir
     final_dir.parent.mkdir(parents=True, exist_ok=True)
     out_dir = Path(tempfile.mkdtemp(prefix=f".{final_dir.name}.", dir=final_dir.parent))  # renamed when complete
-    mesh = mesh.copy()
-    if isinstance(mesh.visual, trimesh.visual.TextureVisuals) and mesh.visual.material is not None:
-        mat = mesh.visual.material
-        mat.name = "material_0"  # a safe, predictable file name (sources use names like "a:b")
-        img = getattr(mat, "image", None)
-        if img is not None and max(img.size) > MAX_TEXTURE:
-            k = MAX_TEXTURE / max(img.size)
-            mat.image = img.resize((max(1, int(img.size[0] * k)), max(1, int(img.size[1] * k))), Image.LANCZOS)
-    hull = simple_hull(mesh)
-    com = np.asarray(hull.center_mass)
-    mesh.apply_translation(-com)
-    hull.apply_translation(-com)
-    visual = out_dir / "visual.obj"
-    collision = out_dir / "collision.obj"
-    # trimesh writes visual.obj + material.mtl + material_0.png (texture) for textured meshes
-    mesh.export(visual, include_texture=True, include_normals=True)
-    hull.export(collision, include_normals=False)
-    has_texture = (out_dir / "material_0.png").exists()
-    for f in out_dir.iterdir():
-        os.chmod(f, 0o644)
-    os.chmod(out_dir, 0o755)
-    replace_dir(out_dir, final_dir)
+    try:  # a failure (a full disk) leaves no temporary folder behind
+        mesh = mesh.copy()
+        if isinstance(mesh.visual, trimesh.visual.TextureVisuals) and mesh.visual.material is not None:
+            mat = mesh.visual.material
+            mat.name = "material_0"  # a safe, predictable file name (sources use names like "a:b")
+            img = getattr(mat, "image", None)
+            if img is not None and max(img.size) > MAX_TEXTURE:
+                k = MAX_TEXTURE / max(img.size)
+                mat.image = img.resize((max(1, int(img.size[0] * k)), max(1, int(img.size[1] * k))), Image.LANCZOS)
+        hull = simple_hull(mesh)
+        com = np.asarray(hull.center_mass)
+        mesh.apply_translation(-com)
+        hull.apply_translation(-com)
+        visual = out_dir / "visual.obj"
+        collision = out_dir / "collision.obj"
+        # trimesh writes visual.obj + material.mtl + material_0.png (texture) for textured meshes
+        mesh.export(visual, include_texture=True, include_normals=True)
+        hull.export(collision, include_normals=False)
+        has_texture = (out_dir / "material_0.png").exists()
+        for f in out_dir.iterdir():
+            os.chmod(f, 0o644)
+        os.chmod(out_dir, 0o755)
+        replace_dir(out_dir, final_dir)
+    except BaseException:
+        import shutil
+
+        shutil.rmtree(out_dir, ignore_errors=True)
+        raise
     return {
         "visual": final_dir / "visual.obj",
         "collision": final_dir / "collision.obj",

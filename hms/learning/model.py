@@ -1,0 +1,144 @@
+"""The HMS network: neural message passing down a 3D scene graph (Kurenkov et al., ICRA 2021).
+
+Read top to bottom:
+
+1. Embed every node to D = 100 (two FC+ReLU layers): places (rooms, containers, shelves) from
+   label vector ++ volume, objects from their features (which depend on the variant, see
+   :meth:`HMSModel.object_inputs`), the target from its description vector.
+2. Pass messages one level at a time, rooms -> containers -> shelves -> objects. At each level
+   every child gets a message from its parent, ``edge(parent, child)`` (an FC+ReLU net on the
+   concatenation, 2D -> D -> D); the parent's final vector is ``0.5 * parent + 0.5 * mean of its
+   children's messages``; each child's message is its starting vector at the next level. So a
+   room's score sees its containers, a container's its shelves, a shelf's its objects, and an
+   object's vector carries its shelf's, container's and room's context. A node without children
+   in the batch keeps its vector.
+3. Score: the node's vector times the target's (element-wise) -> 100 -> 100 -> 1, one head for
+   places and one for objects. The forward returns logits; ``sigmoid`` gives the paper's output
+   (training uses BCE on logits: the same loss, numerically safer).
+
+Variants (``ModelConfig.variant``): ``hms``; ``no_message_passing`` (each node classified from
+its own embedding); ``no_object_label`` and ``no_object_image`` (an object's label vector, or its
+crop, left out); ``context_vector`` (an object is bbox ++ the cosine of its label vector and the
+target's: 5 numbers).
+
+Message passing is written as PyTorch Geometric writes it (message, aggregate, update) over
+index tensors of a :class:`~hms.learning.batch.GraphBatch`: many graphs at once, a Python loop
+over the three levels only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from hms.learning.backbones import CropEncoder
+from hms.learning.batch import GraphBatch
+from hms.learning.config import ModelConfig
+from hms.learning.features import CONTAINER, ROOM, SHELF
+
+
+def mlp(*sizes: int, last_relu: bool = True) -> nn.Sequential:
+    """Linear layers of the given sizes with ReLU after each (after the last unless told)."""
+    layers: list[nn.Module] = []
+    for k, (a, b) in enumerate(zip(sizes, sizes[1:])):
+        layers.append(nn.Linear(a, b))
+        if last_relu or k < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+def scatter_mean(values: torch.Tensor, index: torch.Tensor, size: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean of ``values`` rows per ``index`` (``size`` groups), and the count per group."""
+    total = values.new_zeros((size, values.shape[1])).index_add_(0, index, values)
+    count = values.new_zeros(size).index_add_(0, index, torch.ones_like(index, dtype=values.dtype))
+    return total / count.clamp(min=1).unsqueeze(1), count
+
+
+@dataclass
+class Scores:
+    place_logits: torch.Tensor  # (P,) every place node of the batch
+    obj_logits: torch.Tensor  # (O,) every object of the batch
+
+
+class HMSModel(nn.Module):
+    def __init__(self, config: ModelConfig, pretrained: bool = True) -> None:
+        """``pretrained=False`` skips reading ImageNet weights (a checkpoint will overwrite them)."""
+        super().__init__()
+        config.validate()
+        self.config = config
+        T, D = config.text_dim, config.embed_dim
+        self.crop_encoder = (
+            CropEncoder(config.backbone, config.image_size, config.crop_dim, config.head_dropout,
+                        frozen=config.frozen_backbone, pretrained=pretrained)
+            if config.uses_images else None
+        )
+        self.place_embed = mlp(T + 1, D, D)
+        self.object_embed = mlp(self.object_input_dim(config), D, D)
+        self.target_embed = mlp(T, D, D)
+        self.edge = mlp(2 * D, D, D)
+        self.place_head = mlp(D, D, D, 1, last_relu=False)
+        self.object_head = mlp(D, D, D, 1, last_relu=False)
+
+    @staticmethod
+    def object_input_dim(config: ModelConfig) -> int:
+        T, C = config.text_dim, config.crop_dim
+        return {"hms": T + 4 + C, "no_message_passing": T + 4 + C, "no_object_label": 4 + C,
+                "no_object_image": T + 4, "context_vector": 5}[config.variant]
+
+    @property
+    def crops(self) -> str:
+        """What a batch must carry for this model: crop images, cached pooled features, or none."""
+        if self.crop_encoder is None:
+            return "none"
+        return "pooled" if self.config.frozen_backbone else "images"
+
+    def object_inputs(self, b: GraphBatch) -> torch.Tensor:
+        """Each object's own input row (never a shelf-wide one)."""
+        v = self.config.variant
+        if v == "context_vector":
+            return torch.cat([b.obj_bbox, b.obj_target_sim.unsqueeze(1)], 1)
+        if v == "no_object_image":
+            return torch.cat([b.obj_text, b.obj_bbox], 1)
+        crop = self.crop_encoder(crops=b.obj_crops, features=b.obj_pooled)
+        if v == "no_object_label":
+            return torch.cat([b.obj_bbox, crop], 1)
+        return torch.cat([b.obj_text, b.obj_bbox, crop], 1)
+
+    # --- message passing: message, aggregate, update ------------------------------------------
+
+    def message(self, parent: torch.Tensor, child: torch.Tensor) -> torch.Tensor:
+        """Each child's new vector, from its parent's and its own."""
+        return self.edge(torch.cat([parent, child], 1))
+
+    def aggregate(self, messages: torch.Tensor, parent_index: torch.Tensor, n_parents: int):
+        return scatter_mean(messages, parent_index, n_parents)
+
+    def update(self, parent: torch.Tensor, mean_message: torch.Tensor, count: torch.Tensor) -> torch.Tensor:
+        return torch.where(count.unsqueeze(1) > 0, 0.5 * parent + 0.5 * mean_message, parent)
+
+    def forward(self, b: GraphBatch) -> Scores:
+        target = self.target_embed(b.target_text)  # (G, D)
+        place = self.place_embed(b.place_x)  # (P, D): starting vectors
+        obj = self.object_embed(self.object_inputs(b))  # (O, D)
+        final = place  # the vectors the heads classify
+        if self.config.uses_message_passing:
+            P = len(place)
+            for level in (ROOM, CONTAINER, SHELF):
+                if level < SHELF:  # children are the places one level down
+                    child = torch.nonzero(b.place_level == level + 1).squeeze(1)
+                    parent_of_child, child_vec = b.place_parent[child], place[child]
+                else:  # children are the shelves' objects
+                    parent_of_child, child_vec = b.obj_shelf, obj
+                msg = self.message(place[parent_of_child], child_vec)
+                mean_msg, count = self.aggregate(msg, parent_of_child, P)
+                at_level = (b.place_level == level).unsqueeze(1)
+                final = torch.where(at_level, self.update(place, mean_msg, count), final)
+                if level < SHELF:
+                    place = place.index_copy(0, child, msg)  # children start the next level from here
+                else:
+                    obj = msg
+        place_logits = self.place_head(final * target[b.place_graph]).squeeze(1)
+        obj_logits = self.object_head(obj * target[b.obj_graph]).squeeze(1)
+        return Scores(place_logits, obj_logits)

@@ -1,0 +1,272 @@
+"""Training, as the paper: BCE, Adam at 1e-4, batches of 10 scene graphs, one MLflow run each.
+
+Two steps, so that variants share the expensive part:
+
+1. :func:`prepare_data` reads a dataset directory once: scene graphs, text vectors (cached per
+   encoder), every graph featurised once with its start crops in memory, and for a frozen
+   backbone the pooled features of every crop, computed once and cached.
+2. :func:`train_model` trains one variant on it: a plain loop of sample -> collate -> forward ->
+   loss -> step, logging per-step loss and accuracy to MLflow, then Table I on the test split,
+   the checkpoint written and attached to the run.
+
+Seeded: the model's initial weights, dropout, the sampler and the volume jitter all draw from the
+seed, so the same seed gives the same loss curve on the CPU (at the same thread count).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from hms.config import ConfigError
+from hms.learning.backbones import CropEncoder, backbone_features
+from hms.learning.batch import GraphBatch, collate
+from hms.learning.checkpoint import save_checkpoint
+from hms.learning.config import ModelConfig, TrainConfig
+from hms.learning.data import DatasetInfo, dataset_info, load_split
+from hms.learning.evaluate import Table1Row, evaluate_model
+from hms.learning.features import GraphFeatures, featurise_split
+from hms.learning.model import HMSModel
+from hms.learning.sampler import Sampler
+from hms.learning.text import TextVectors, build_text_vectors
+from hms.npz import load_npz, save_npz
+
+ProgressFn = Callable[[int, int, dict], None]  # step, steps, metrics
+
+
+@dataclass
+class PreparedData:
+    """A dataset read and featurised for one text encoder (and one frozen backbone, if any)."""
+
+    dataset_dir: Path
+    info: DatasetInfo
+    text: TextVectors
+    train: list[GraphFeatures]
+    test: list[GraphFeatures]
+    with_crops: bool
+    pooled_backbone: str | None = None  # whose pooled features the graphs carry
+    seconds: dict | None = None  # time of each preparation step
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("training.device: 'cuda' was asked for but torch sees no CUDA device "
+                          "(torch.cuda.is_available() is False); use 'cpu'")
+    if name not in ("cpu", "cuda"):
+        raise ConfigError(f"training.device: unknown value {name!r}; expected cpu or cuda")
+    return torch.device(name)
+
+
+def _pooled_features(graphs: list[GraphFeatures], config: ModelConfig, info: DatasetInfo, cache: Path | None,
+                     device: torch.device, batch: int = 32) -> tuple[list[GraphFeatures], float]:
+    """Attach a frozen backbone's pooled features of every crop; cached per dataset fingerprint."""
+    keys = [f"{g.house_id}/{o}" for g in graphs for o in g.obj_ids]
+    feats = None
+    if cache is not None and cache.exists():
+        a = load_npz(cache)
+        meta = {k: a[k].reshape(-1)[0] for k in ("fingerprint", "backbone", "image_size")}  # stored 1-d
+        if (str(meta["fingerprint"]), str(meta["backbone"]), int(meta["image_size"])) == \
+                (info.fingerprint, config.backbone, config.image_size):
+            have = dict(zip(a["keys"].tolist(), range(len(a["keys"]))))
+            if all(k in have for k in keys):
+                feats = a["features"][[have[k] for k in keys]].astype(np.float32)
+    t0 = time.perf_counter()
+    if feats is None:
+        enc = CropEncoder(config.backbone, config.image_size, frozen=True).to(device)
+        crops = [g.obj_crop for g in graphs if g.obj_crop is not None]
+        allc = torch.from_numpy(np.concatenate(crops)) if crops else torch.zeros((0, config.image_size, config.image_size, 3), dtype=torch.uint8)
+        feats = backbone_features(enc, allc, batch).numpy()
+        if cache is not None:
+            save_npz(cache, {"fingerprint": np.array(info.fingerprint), "backbone": np.array(config.backbone),
+                             "image_size": np.array(config.image_size), "keys": np.array(keys, dtype=str),
+                             "features": feats.astype(np.float16)})
+            feats = feats.astype(np.float16).astype(np.float32)  # what a later run reads back
+    out, k = [], 0
+    for g in graphs:
+        out.append(replace(g, obj_pooled=feats[k : k + g.n_objects]))
+        k += g.n_objects
+    return out, time.perf_counter() - t0
+
+
+def prepare_data(dataset_dir: Path, config: ModelConfig, cache_dir: Path | None = None,
+                 device: str = "cpu", base: PreparedData | None = None) -> PreparedData:
+    """Read and featurise ``dataset_dir`` for ``config``. Caches (text vectors, pooled crop
+    features) go to ``cache_dir`` (default ``<dataset_dir>/../features``). ``base``: data
+    already prepared for the same text encoder, reused (only pooled features are added)."""
+    config.validate()
+    dataset_dir = Path(dataset_dir)
+    cache_dir = Path(cache_dir) if cache_dir else dataset_dir.parent / "features"
+    seconds: dict[str, float] = {}
+    if base is not None and Path(base.dataset_dir) == dataset_dir and base.text.encoder == config.text_encoder \
+            and (base.with_crops or not config.uses_images):
+        data = base
+    else:
+        t0 = time.perf_counter()
+        info = dataset_info(dataset_dir)
+        train_h, test_h = load_split(dataset_dir, "train"), load_split(dataset_dir, "test")
+        seconds["load"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        text = build_text_vectors(train_h + test_h, config.text_encoder, cache_dir / f"text_{config.text_encoder}.npz")
+        seconds["text"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        with_crops = config.uses_images
+        data = PreparedData(dataset_dir, info, text, featurise_split(train_h, text, dataset_dir, with_crops),
+                            featurise_split(test_h, text, dataset_dir, with_crops), with_crops, seconds=seconds)
+        seconds["featurise"] = time.perf_counter() - t0
+    if config.uses_images and config.frozen_backbone and data.pooled_backbone != config.backbone:
+        dev = resolve_device(device)
+        cache = cache_dir / f"pooled_{config.backbone}_{config.image_size}px.npz"
+        both, secs = _pooled_features(data.train + data.test, config, data.info, cache, dev)
+        n = len(data.train)
+        data = replace(data, train=both[:n], test=both[n:], pooled_backbone=config.backbone,
+                       seconds={**(data.seconds or {}), "pooled_features": secs})
+    return data
+
+
+@dataclass
+class StepResult:
+    loss: float
+    place_loss: float
+    object_loss: float
+    place_correct: int
+    place_total: int
+    object_correct: int
+    object_total: int
+    crops: int  # crops through the CNN this step
+
+
+def loss_and_counts(model: HMSModel, b: GraphBatch) -> tuple[torch.Tensor, StepResult]:
+    """BCE over the sampled places plus BCE over the sampled objects (each a mean, as the authors)."""
+    s = model(b)
+    pl, ol = s.place_logits[b.place_samples], s.obj_logits[b.obj_samples]
+    place_loss = F.binary_cross_entropy_with_logits(pl, b.place_labels) if len(pl) else pl.sum()
+    object_loss = F.binary_cross_entropy_with_logits(ol, b.obj_labels) if len(ol) else ol.sum()
+    loss = place_loss + object_loss
+    with torch.no_grad():
+        pc = int(((pl > 0) == (b.place_labels > 0.5)).sum())
+        oc = int(((ol > 0) == (b.obj_labels > 0.5)).sum())
+    crops = len(b.obj_crops) if b.obj_crops is not None and model.crops == "images" else 0
+    return loss, StepResult(loss.item(), place_loss.item(), object_loss.item(), pc, len(pl), oc, len(ol), crops)
+
+
+@dataclass
+class TrainResult:
+    run_id: str | None
+    checkpoint: Path
+    config: ModelConfig
+    train_config: TrainConfig
+    losses: list[float]  # per step
+    place_accuracy: list[float]  # per step
+    object_accuracy: list[float]  # per step (nan where a step had no object pair)
+    table1: Table1Row | None
+    seconds: float  # the training loop
+    graphs_per_s: float
+    crops_per_s: float
+
+
+def run_name(config: ModelConfig) -> str:
+    """e.g. ``hms-glove-small``, ``hms-glove-efficientnet_lite0-frozen``, ``context_vector-glove``."""
+    parts = [config.variant, config.text_encoder]
+    if config.uses_images:
+        parts.append(config.backbone + ("-frozen" if config.frozen_backbone else ""))
+    return "-".join(parts)
+
+
+def train_model(data: PreparedData, config: ModelConfig, train_config: TrainConfig, checkpoint: Path,
+                tracking_uri: str | None = None, experiment: str | None = None, name: str | None = None,
+                evaluate: bool = True, progress: ProgressFn | None = None) -> TrainResult:
+    """Train ``config`` on prepared data; write ``checkpoint``; track it as an MLflow run in
+    ``tracking_uri`` (none: untracked) of ``experiment`` (default ``hms-<profile>``)."""
+    config.validate()
+    tc = train_config.validate()
+    device = resolve_device(tc.device)
+    if config.uses_images and not data.with_crops:
+        raise ValueError("train_model: the data was prepared without crops; prepare it for an image variant")
+    if config.frozen_backbone and config.uses_images and data.pooled_backbone != config.backbone:
+        raise ValueError(f"train_model: the data carries no pooled {config.backbone} features; "
+                         "prepare it with this config")
+    old_threads = torch.get_num_threads()
+    if tc.threads:
+        torch.set_num_threads(tc.threads)
+    name = name or run_name(config)
+    tracker = None
+    try:
+        torch.manual_seed(tc.seed)
+        model = HMSModel(config).to(device)
+        optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=tc.lr)
+        sampler = Sampler(data.train, "train", tc.seed)
+        jitter_rng = np.random.default_rng([tc.seed, 1])
+        if tracking_uri:
+            from hms.learning.tracking import MlflowRun
+
+            tracker = MlflowRun(tracking_uri, experiment or f"hms-{data.info.profile}", name,
+                                tags={"profile": data.info.profile, "variant": config.variant})
+            tracker.log_params({**{f"model.{k}": v for k, v in config.to_dict().items()},
+                                **{f"training.{k}": v for k, v in tc.to_dict().items()},
+                                "data.profile": data.info.profile, "data.fingerprint": data.info.fingerprint,
+                                "data.train_graphs": len(data.train), "data.test_graphs": len(data.test),
+                                "torch": torch.__version__, "torch.threads": torch.get_num_threads(),
+                                "text.oov_words": len(data.text.report()["oov_words"])})
+            tracker.log_dict(data.text.report(), "text_vectors.json")
+        losses, pacc, oacc = [], [], []
+        graphs_seen = crops_seen = 0
+        batches = sampler.batches(tc.graphs_per_batch)
+        model.train()
+        t0 = time.perf_counter()
+        for step in range(tc.steps):
+            samples = next(batches)
+            b = collate(data.train, samples, model.crops, jitter_rng, tc.volume_jitter, config.image_size).to(device)
+            loss, r = loss_and_counts(model, b)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            losses.append(r.loss)
+            pacc.append(r.place_correct / max(r.place_total, 1))
+            oacc.append(r.object_correct / r.object_total if r.object_total else float("nan"))
+            graphs_seen += len(samples)
+            crops_seen += r.crops
+            metrics = {"train/loss": r.loss, "train/place_loss": r.place_loss, "train/object_loss": r.object_loss,
+                       "train/container_accuracy": pacc[-1]}
+            if r.object_total:
+                metrics["train/object_accuracy"] = oacc[-1]
+            if tracker:
+                tracker.log_metrics(metrics, step)
+            if progress:
+                progress(step + 1, tc.steps, metrics)
+        seconds = time.perf_counter() - t0
+        model.eval()
+        table = evaluate_model(model, data.test, tc.eval_seed, tc.eval_draws, tc.bootstrap) if evaluate and data.test else None
+        save_checkpoint(checkpoint, model, data.info, tc.to_dict())
+        last = max(1, tc.batches_per_epoch)
+        final = {"final/train_loss": float(np.mean(losses[-last:])),
+                 "final/train_container_accuracy": float(np.mean(pacc[-last:])),
+                 "final/train_object_accuracy": float(np.nanmean(oacc[-last:])) if np.isfinite(oacc[-last:]).any() else float("nan"),
+                 "time/train_s": seconds, "time/graphs_per_s": graphs_seen / seconds,
+                 "time/crops_per_s": crops_seen / seconds}
+        final |= {f"time/prepare_{k}_s": v for k, v in (data.seconds or {}).items()}
+        if table:
+            final |= table.metrics()
+        if tracker:
+            tracker.log_metrics({k: v for k, v in final.items() if np.isfinite(v)}, tc.steps)
+            tracker.log_artifact(Path(checkpoint), "checkpoint")
+            tracker.end()
+        return TrainResult(tracker.run_id if tracker else None, Path(checkpoint), config, tc, losses, pacc, oacc, table,
+                           seconds, graphs_seen / seconds, crops_seen / seconds)
+    except BaseException:
+        if tracker:
+            tracker.end("FAILED")
+        raise
+    finally:
+        torch.set_num_threads(old_threads)
+
+
+def train_variant(dataset_dir: Path, config: ModelConfig, train_config: TrainConfig, checkpoint: Path,
+                  tracking_uri: str | None = None, cache_dir: Path | None = None, **kwargs) -> TrainResult:
+    """:func:`prepare_data` then :func:`train_model`: one call from a dataset directory."""
+    data = prepare_data(dataset_dir, config, cache_dir, train_config.device)
+    return train_model(data, config, train_config, checkpoint, tracking_uri, **kwargs)

@@ -1,0 +1,67 @@
+"""Stage ``training``: every model of the profile trained (an MLflow run each), then Table I."""
+
+from dagster import AssetExecutionContext, MaterializeResult, MetadataValue, asset
+
+from hms.learning.stage import (
+    build_table1,
+    load_records,
+    mlflow_uri,
+    models_dir,
+    table_markdown,
+    train_profile_models,
+    write_table1,
+)
+from pipeline.resources import HMSProfile
+
+
+@asset(
+    group_name="training",
+    deps=["dataset_split"],
+    description="The HMS model, its ablations and variants (profile key training.models) trained on the train "
+    "split as the paper trains (BCE, Adam 1e-4, batches of 10 scene graphs); each an MLflow run with its "
+    "checkpoint; reused while its config and the dataset are unchanged.",
+)
+def trained_models(context: AssetExecutionContext, hms: HMSProfile) -> MaterializeResult:
+    profile = hms.load()
+    last = {}
+
+    def progress(name: str, step: int, steps: int) -> None:
+        pct = 100 * step // steps
+        if step == steps or pct >= last.get(name, -100) + 20:
+            last[name] = pct
+            context.log.info(f"trained_models: {name} step {step}/{steps}")
+
+    records = train_profile_models(profile, progress)
+    rows = ["| model | reused | train s | graphs/s | crops/s | final loss | MLflow run |",
+            "| --- | --- | ---: | ---: | ---: | ---: | --- |"]
+    for r in records:
+        rows.append(f"| {r.name} | {'yes' if r.reused else 'no'} | {r.train_seconds:.1f} | {r.graphs_per_s:.1f} | "
+                    f"{r.crops_per_s:.0f} | {r.final_loss:.3f} | {r.run_id or ''} |")
+    return MaterializeResult(metadata={
+        "profile": profile.name,
+        "schedule": profile.training.schedule,
+        "models": len(records),
+        "trained": sum(1 for r in records if not r.reused),
+        "runs": MetadataValue.md("\n".join(rows)),
+        "path": MetadataValue.path(str(models_dir(profile))),
+        "mlflow": mlflow_uri(profile),
+    })
+
+
+@asset(
+    group_name="training",
+    deps=["trained_models"],
+    description="Table I: container and object accuracy on the test split (balanced pairs from the one sampler, "
+    "threshold 0.5) of every model and non-learned baseline, with 95% bootstrap intervals over test graphs, beside "
+    "the paper's numbers; CSV, Markdown and LaTeX under runs/<profile>/tables/.",
+)
+def table1(context: AssetExecutionContext, hms: HMSProfile) -> MaterializeResult:
+    profile = hms.load()
+    df = build_table1(profile, load_records(profile))
+    paths = write_table1(profile, df)
+    return MaterializeResult(metadata={
+        "profile": profile.name,
+        "table1": MetadataValue.md(table_markdown(df)),
+        "rows": len(df),
+        "path": MetadataValue.path(str(paths["md"])),
+    })

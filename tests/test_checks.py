@@ -1,0 +1,219 @@
+"""Every asset check fed broken data fails; every file of every stage is covered by its shard's
+record: a damaged file is found (all files, not a sample) and a plain rerun regenerates exactly
+its shard, with the original bytes (issue 9 items 2 and 9)."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from hms.generation import STAGE_SHARDS, build_layouts, build_placements, build_renders, build_split, check_files
+from hms.objects.build import build_library, library_file_problems, library_shard_outputs
+from hms.shards import record_files, record_path, stats_path
+
+BUILD = {"objects": build_library, "layouts": build_layouts, "placements": build_placements, "renders": build_renders,
+         "dataset": build_split}
+
+
+def _outputs(profile, stage):
+    if stage == "objects":
+        from hms.objects.build import load_library
+
+        return library_shard_outputs(profile, load_library(profile))
+    return [s.output for s in STAGE_SHARDS[stage](profile)]
+
+
+def _damage(path, how):
+    data = path.read_bytes()
+    if how == "truncate":
+        path.write_bytes(data[: len(data) // 2])
+    elif how == "flip":
+        k = len(data) // 3
+        path.write_bytes(data[:k] + bytes(b ^ 0xFF for b in data[k:k + 8]) + data[k + 8:])
+    else:
+        path.unlink()
+
+
+def _mtimes(profile, stage, skip):
+    from hms.paths import profile_dir
+
+    root = profile_dir(profile.name) / stage
+    return {p: p.stat().st_mtime_ns for p in root.rglob("*") if p.is_file() and p not in skip
+            and p.name not in ("library.json", "library.digest", "index.json")}
+
+
+CASES = [("objects", "truncate", "material_0.png"), ("objects", "delete", "collision.obj"),
+         ("layouts", "flip", "shard-"), ("placements", "delete", "shard-"), ("placements", "flip", "shard-"),
+         ("renders", "flip", ".npz"), ("renders", "truncate", ".png"), ("renders", "delete", ".npz"),
+         ("dataset", "truncate", "_0"), ("dataset", "flip", "shard-"), ("dataset", "delete", "_0")]
+
+
+@pytest.mark.parametrize("stage,how,pick", CASES, ids=[f"{s}-{h}-{p}" for s, h, p in CASES])
+def test_a_damaged_file_is_found_and_a_plain_rerun_regenerates_only_its_shard(ci_run, ci_profile, stage, how, pick):
+    outputs = _outputs(ci_profile, stage)
+    assert outputs and not check_files(ci_profile, stage)[0]
+    # a file of the last shard (the last listed one that matches), not the first
+    shard_out = outputs[-1]
+    files = record_files(shard_out)
+    victim = [f for f in files if pick in f.name][-1]
+    original = {f: f.read_bytes() for f in files}
+    skip = set(files) | {record_path(shard_out), stats_path(shard_out)}
+    before = _mtimes(ci_profile, stage, skip)
+    _damage(victim, how)
+    problems, _ = check_files(ci_profile, stage)
+    assert len(problems) == 1 and str(victim) in problems[0], problems
+    assert f"rerun `hms run --profile {ci_profile.source}` to regenerate" in problems[0]
+    BUILD[stage](ci_profile)  # a plain rerun
+    assert not check_files(ci_profile, stage)[0]
+    assert {f: f.read_bytes() for f in files} == original
+    assert _mtimes(ci_profile, stage, skip) == before  # nothing else redone
+
+
+def test_a_missing_record_is_reported_and_its_shard_redone(ci_run, ci_profile):
+    out = _outputs(ci_profile, "layouts")[0]
+    good = out.read_bytes()
+    rec = record_path(out)
+    rec.unlink()
+    problems, _ = check_files(ci_profile, "layouts")
+    assert problems and str(rec) in problems[0]
+    result = build_layouts(ci_profile)
+    assert result.ran == ["layouts/train/00000"] and out.read_bytes() == good and rec.exists()
+
+
+def test_a_changed_library_file_is_found(ci_run, ci_profile):
+    from hms.objects.build import library_dir
+
+    lib = library_dir(ci_profile) / "library.json"
+    good = lib.read_bytes()
+    try:
+        lib.write_bytes(good.replace(b'"', b"'", 1))
+        assert any("library.json" in p for p in library_file_problems(ci_profile))
+    finally:
+        lib.write_bytes(good)
+    assert not library_file_problems(ci_profile)
+
+
+# --- each asset check function fed broken data fails (issue 9 item 9) ----------------------
+
+def _first_shelf(houses):
+    for h in houses:
+        for _, s in h.shelves():
+            if len(s.objects) >= 3:
+                return h, s
+    raise AssertionError("no shelf with 3 objects")
+
+
+def test_check_library_finds_missing_categories_files_poses_and_unloadable_meshes(ci_library, tmp_path):
+    import dataclasses
+    import shutil
+
+    from hms.objects.library import ObjectLibrary
+    from hms.verify import check_library
+
+    assert check_library(ci_library, {"drinks", "shoes"} & {m.category for m in ci_library.models})[0] == []
+    root = tmp_path / "objects"
+    models = list(ci_library.models[:4])
+    for m in models:  # a copy of four models' folders
+        for rel in {str(__import__("pathlib").Path(m.visual_mesh).parent)}:
+            shutil.copytree(ci_library.path(rel), root / rel)
+    a, b, c, d = models
+    (root / b.visual_mesh).unlink()  # a missing file
+    bad_poses = dataclasses.replace(c, stable_poses=tuple(dataclasses.replace(p, probability=p.probability / 2)
+                                                          for p in c.stable_poses))
+    (root / d.collision_mesh).write_text("this is not a mesh\n")
+    lib = ObjectLibrary(root=root, models=[a, b, bad_poses, d])
+    problems, _ = check_library(lib, {a.category, "no_such_category"}, min_models=5)
+    text = "\n".join(problems)
+    assert "category no_such_category: 0 distinct models" in text
+    assert f"{b.id}: missing file {b.visual_mesh}" in text
+    assert f"{c.id}: stable pose probabilities do not sum to 1" in text
+    assert "4 models in the library, need 5" in text
+    assert f"{d.id}: pybullet cannot load its collision mesh" in text
+
+
+def test_check_layouts_finds_an_object_of_another_category(ci_run, ci_profile):
+    import copy
+
+    from hms.generation import load_houses
+    from hms.verify import check_layouts
+
+    houses = copy.deepcopy(load_houses(ci_profile, "layouts", "train"))
+    assert check_layouts(houses, ci_profile, "train")[0] == []
+    _, s = _first_shelf(houses)
+    s.objects[0].category = "no_such_category"
+    assert check_layouts(houses, ci_profile, "train")[0]
+
+
+def test_check_placements_finds_objects_without_pose_outside_their_shelf_or_inside_each_other(ci_run, ci_profile,
+                                                                                               ci_library):
+    import copy
+
+    from hms.generation import load_houses
+    from hms.scene_graph import Pose
+    from hms.verify import check_placements
+
+    h, s = _first_shelf(load_houses(ci_profile, "placements", "train"))
+    h = copy.deepcopy(h)
+    s = next(x for _, x in h.shelves() if x.id == s.id)
+    assert check_placements([h], ci_library, ci_profile, max_shelves=None)[0] == []
+    a, b, c = s.objects[:3]
+    a.pose = None
+    b.pose = Pose((b.pose.position[0] + 5.0, *b.pose.position[1:]), b.pose.orientation)  # 5 m to the side
+    others = [o for o in s.objects if o is not c and o.pose is not None and o is not b]
+    if others:  # one object into another: penetration
+        c.pose = Pose(tuple(others[0].pose.position), c.pose.orientation)
+    problems, _ = check_placements([h], ci_library, ci_profile, max_shelves=None)
+    text = "\n".join(problems)
+    assert f"{s.id}/{a.id}: no pose" in text
+    assert f"{s.id}/{b.id}: outside its shelf" in text
+    if others:
+        assert "penetrates" in text or "not at rest" in text, text
+
+
+def test_check_renders_finds_wrong_visibilities_detections_boxes_and_missing_renders(ci_run, ci_profile):
+    import copy
+
+    from hms.generation import load_houses
+    from hms.verify import check_renders
+
+    houses = load_houses(ci_profile, "renders", "train")
+    h, s = _first_shelf(houses)
+    h = copy.deepcopy(h)
+    s = next(x for _, x in h.shelves() if x.id == s.id)
+    assert check_renders([h], ci_profile, max_shelves=1000)[0] == []
+    a, b, c = s.objects[:3]
+    a.visibility = (a.visibility or 0.0) * 0.5 + 0.01
+    b.detected = not b.detected
+    c.bbox = (0.5, 0.5, 0.2, 1.7)
+    problems, _ = check_renders([h], ci_profile, max_shelves=1000)
+    text = "\n".join(problems)
+    assert f"{a.id}: stored visibility" in text
+    assert f"{b.id}: detected={b.detected} disagrees" in text
+    assert f"{c.id}: bbox" in text and "outside the image" in text
+    other = next(x for _, x in h.shelves() if x is not s)
+    other.render = None
+    assert f"{other.id}: not rendered" in "\n".join(check_renders([h], ci_profile, max_shelves=1000)[0])
+
+
+def test_check_split_finds_a_held_out_training_target(ci_run, ci_profile):
+    from hms.generation import load_dataset
+    from hms.objects.build import load_library
+    from hms.split import held_out_set
+    from hms.verify import check_split
+
+    held = held_out_set(load_library(ci_profile), ci_profile)
+    train = load_dataset(ci_profile, "train")
+    assert check_split({"train": train}, held, ci_profile.detector.min_visible)[0] == []
+    h = next(h for h in train if h.candidate_targets)
+    cand = next(o for o in h.objects() if o.id == h.candidate_targets[0])
+    problems, _ = check_split({"train": [h]}, held | {cand.model_id}, ci_profile.detector.min_visible)
+    assert any("held-out objects" in p and cand.id in p for p in problems), problems
+    test = load_dataset(ci_profile, "test")
+    t = test[0]
+    target, t.target = t.target, None
+    try:
+        assert any("test house without a hidden held-out target" in p
+                   for p in check_split({"test": [t]}, held, ci_profile.detector.min_visible)[0])
+    finally:
+        t.target = target
