@@ -128,7 +128,8 @@ class TrainConfig:
         return asdict(self)
 
 
-#: schedules per profile: the paper's 50 x 100 x 10 graphs; quick a tenth of it; ci a few steps
+#: schedules per profile: the paper's 50 x 100 x 10 graphs (5000 steps); quick a fifth of it (every
+#: variant in minutes on 2 cores); ci six steps of 4 graphs (seconds)
 TRAIN_PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(),
     "quick": TrainConfig(epochs=20, batches_per_epoch=50),

@@ -225,6 +225,7 @@ def train_model(data: PreparedData, config: ModelConfig, train_config: TrainConf
             loss, r = loss_and_counts(model, b)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            optimizer.step()
             losses.append(r.loss)
             pacc.append(r.place_correct / max(r.place_total, 1))
             oacc.append(r.object_correct / r.object_total if r.object_total else float("nan"))
