@@ -54,7 +54,7 @@ def run(tree: Path, profile_path: Path, runs: Path, select: str | None = None) -
     t0 = time.perf_counter()
     p = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
-    if p.returncode not in (0, 1):  # 1: a check failed; still timed, reported below
+    if p.returncode not in (0, 1) or "materialised" not in p.stderr:  # 1: a check failed; still timed
         sys.exit(f"hms run failed in {tree}:\n{p.stderr[-3000:]}")
     seconds = {}
     for line in p.stderr.splitlines():
@@ -98,7 +98,7 @@ def main() -> None:
             for k, t in sides.items():
                 runs = work / k / f"round{r}"
                 shutil.copytree(libs[k], runs / f"{args.profile}_sample" / "objects")
-                wall, info = run(t, profiles[k], runs)
+                wall, info = run(t, profiles[k], runs, select="*dataset_split")  # generation, with its checks
                 results[k].append((wall, info))
                 print(f"round {r} {k}: {wall:.1f} s {info}", file=sys.stderr)
                 shutil.rmtree(runs, ignore_errors=True)

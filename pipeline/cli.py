@@ -1,7 +1,7 @@
 """``hms``: the command line of the HMS pipeline.
 
     hms run --profile quick                      materialise every asset (through Dagster)
-    hms run --profile ci --select storage_layouts+   one asset and what depends on it
+    hms run --profile ci --select "storage_layouts*"   one asset and everything downstream
     hms dev                                       the Dagster UI on http://127.0.0.1:3000
     hms profiles                                  list and validate the run profiles
     hms objects --profile ci [--json]             list the object library
@@ -278,7 +278,7 @@ def cmd_tables(args) -> int:
     path = tables_dir(profile) / "table1.md"
     if not path.exists():
         raise FileNotFoundError(f"{path} is missing: materialise table1 first (hms run --profile {profile.name} "
-                                "--select +table1)")
+                                "--select '*table1')")
     print(path.read_text().rstrip())
     print(f"\n(CSV and LaTeX beside it: {path.parent})", file=sys.stderr)
     return 0

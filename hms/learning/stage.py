@@ -90,7 +90,7 @@ def train_profile_models(profile: Profile, progress: Callable[[str, int, int], N
     data_dir = dataset_dir(profile)
     if not (data_dir / "index.json").exists():
         raise FileNotFoundError(f"{data_dir / 'index.json'} is missing: materialise dataset_split first "
-                                f"(hms run --profile {profile.name} --select +dataset_split)")
+                                f"(hms run --profile {profile.name} --select '*dataset_split')")
     tc = _train_config(profile)
     resolve_device(tc.device)  # a missing GPU stops here, before any work
     info = dataset_info(data_dir)
