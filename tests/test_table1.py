@@ -145,3 +145,11 @@ def test_a_bad_model_in_a_profile_is_refused_before_any_work(profile_file):
     path = profile_file("cibad", lambda d: d.update(training={"models": {"m": {"backbone": "vgg16"}}}))
     with pytest.raises(ConfigError, match=r"training\.models\.m\.backbone: unknown value 'vgg16'"):
         load_profile(path)
+
+
+def test_trained_models_metadata_reports_out_of_vocabulary_words(ci_run):
+    (m,) = ci_run.asset_materializations_for_node("trained_models")
+    text = m.metadata["text_vectors"].value
+    assert set(text) == {"glove", "minilm"}
+    assert text["minilm"]["oov_words"] == 0  # word pieces cover every word
+    assert m.metadata["oov_words_glove"].value == text["glove"]["oov_words"] >= 0

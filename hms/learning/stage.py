@@ -243,3 +243,19 @@ def load_records(profile: Profile) -> list[ModelRecord]:
         except (ValueError, TypeError) as e:
             raise ValueError(f"{path} is corrupt ({e}); delete it and rerun to retrain that model") from None
     return out
+
+
+def text_report(profile: Profile) -> dict:
+    """Per text encoder the models use: texts encoded and out-of-vocabulary words (from the
+    cached vectors of the profile's dataset; encodes what the cache lacks)."""
+    from hms.generation import load_dataset
+    from hms.learning.text import build_text_vectors
+
+    houses = load_dataset(profile, "train") + load_dataset(profile, "test")
+    out = {}
+    for enc in sorted({s.text_encoder for s in profile.training.models.values()}):
+        r = build_text_vectors(houses, enc, profile_dir(profile.name) / "features" / f"text_{enc}.npz").report()
+        out[enc] = {"texts": r["texts"], "texts_with_oov": r["texts_with_oov"], "oov_words": len(r["oov_words"]),
+                    "most_common_oov": dict(list(r["oov_words"].items())[:15]),
+                    "texts_without_vector": r["texts_without_vector"]}
+    return out

@@ -8,6 +8,7 @@ from hms.learning.stage import (
     mlflow_uri,
     models_dir,
     table_markdown,
+    text_report,
     train_profile_models,
     write_table1,
 )
@@ -32,6 +33,7 @@ def trained_models(context: AssetExecutionContext, hms: HMSProfile) -> Materiali
             context.log.info(f"trained_models: {name} step {step}/{steps}")
 
     records = train_profile_models(profile, progress)
+    text = text_report(profile)
     rows = ["| model | reused | train s | graphs/s | crops/s | final loss | MLflow run |",
             "| --- | --- | ---: | ---: | ---: | ---: | --- |"]
     for r in records:
@@ -43,6 +45,8 @@ def trained_models(context: AssetExecutionContext, hms: HMSProfile) -> Materiali
         "models": len(records),
         "trained": sum(1 for r in records if not r.reused),
         "runs": MetadataValue.md("\n".join(rows)),
+        "text_vectors": MetadataValue.json(text),
+        **{f"oov_words_{enc}": r["oov_words"] for enc, r in text.items()},
         "path": MetadataValue.path(str(models_dir(profile))),
         "mlflow": mlflow_uri(profile),
     })
