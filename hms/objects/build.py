@@ -51,15 +51,14 @@ def build_library(profile: Profile, progress: Callable[[int, int], None] | None 
         models = [ObjectModel.from_dict(m) for s in shards for m in read_json(s.output)["models"]]
         lib = ObjectLibrary(root=root, models=models)
     else:
-        from hms.objects.catalogue import CATALOGUE, SOURCES, load_catalogue, load_sources, source_root
+        from hms.objects.catalogue import CATALOGUE, SOURCES, load_catalogue, load_sources, require_sources
 
         entries = load_catalogue()
         sources = load_sources()
         unknown = sorted({e.category for e in entries} - set(categories))
         if unknown:
             raise ConfigError(f"object catalogue: unknown categor(y/ies) {unknown} (see assets/categories.yaml)")
-        for name in sorted({e.source for e in entries}):
-            source_root(name, sources)  # a missing package stops here, naming its install command
+        require_sources(sorted({e.source for e in entries}), sources)
         shards = [
             Shard("objects", cat, 0, root / "catalogue" / f"{cat}.json",
                   (assets_dir() / CATALOGUE, assets_dir() / SOURCES, assets_dir() / "categories.yaml"),

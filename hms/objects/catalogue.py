@@ -143,6 +143,21 @@ def source_root(name: str, sources: dict) -> Path:
     return Path()
 
 
+def require_sources(names: list[str], sources: dict) -> None:
+    """Refuse, in one message, every source that is missing: a fresh machine lacks several at once,
+    and naming only the first would send the user round the install loop once per source."""
+    missing = []
+    for name in names:
+        try:
+            source_root(name, sources)
+        except MissingSource as e:
+            missing.append(str(e))
+    if len(missing) == 1:
+        raise MissingSource(missing[0])
+    if missing:
+        raise MissingSource("; ".join(missing) + " (`make meshes` installs them all)")
+
+
 def licence_of(entry: Entry, sources: dict) -> str:
     spec = sources[entry.source]
     if entry.source == "sweethome3d-furniture":
