@@ -254,6 +254,52 @@ class TrainingConfig(_Strict):
         return self
 
 
+class SearchConfig(_Strict):
+    """The search and Table II (hms.search): which policy pairs run, and how."""
+
+    #: Table II's rows: container policies (see hms.search.policies), or any trained model's name
+    container_policies: list[str] = Field(default_factory=lambda: list(_search_names().CONTAINER_POLICIES
+                                                                       + _search_names().EXTRA_CONTAINER_POLICIES))
+    #: Table II's columns: object policies
+    object_policies: list[str] = Field(default_factory=lambda: list(_search_names().OBJECT_POLICIES))
+    #: every level's skip threshold at the start of an episode (paper: 0.1)
+    initial_threshold: Prob = 0.1
+    #: an episode stops unsuccessful after this many actions (reported when it happens)
+    max_actions: Annotated[int, Field(ge=1, le=100000)] = 1000
+    #: test houses per evaluation shard (all policy pairs of a house run in one shard)
+    houses_per_shard: Annotated[int, Field(ge=1, le=1000)] = 10
+    #: the random policies' seed
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
+    #: bootstrap resamples of Table II's 95% intervals
+    bootstrap: Annotated[int, Field(ge=100, le=100000)] = 1000
+    #: Figure 5: this many example shelves (HMS x HMS episodes, the target's shelf as first seen)
+    examples: Annotated[int, Field(ge=0, le=50)] = 4
+
+    @model_validator(mode="after")
+    def _known(self) -> "SearchConfig":
+        names = _search_names()
+        for key, values in (("container_policies", self.container_policies), ("object_policies", self.object_policies)):
+            if not values:
+                raise ValueError(f"{key}: at least one policy")
+            if len(set(values)) != len(values):
+                raise ValueError(f"{key}: a policy is listed twice")
+        bad = [c for c in self.object_policies if c not in names.OBJECT_POLICIES]
+        if bad:
+            raise ValueError(f"object_policies: unknown {bad}; choose from {', '.join(names.OBJECT_POLICIES)}")
+        import re
+
+        for c in self.container_policies:
+            if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]*", c):
+                raise ValueError(f"container_policies: {c!r} is not a plain name")
+        return self
+
+
+def _search_names():
+    from hms.search import names
+
+    return names
+
+
 class Profile(_Strict):
     """A whole run profile. ``name`` must match the file name."""
 
@@ -269,6 +315,7 @@ class Profile(_Strict):
     detector: DetectorConfig = DetectorConfig()
     split: SplitConfig = SplitConfig()
     training: TrainingConfig = TrainingConfig()
+    search: SearchConfig = SearchConfig()
     #: the file it was loaded from (worker processes reload it from there)
     _source: str = PrivateAttr(default="")
 
@@ -288,6 +335,16 @@ class Profile(_Strict):
                 f"split.held_out_per_category: {k} would hold out every model of a category: the procedural "
                 f"library has objects.variants_per_category = {n} distinct models per category; "
                 f"set at most {n - 1} (or raise variants_per_category)")
+        return self
+
+    @model_validator(mode="after")
+    def _search_rows_exist(self) -> "Profile":
+        names = _search_names()
+        known = set(names.FIXED_CONTAINER_POLICIES) | set(names.EXTRA_CONTAINER_POLICIES) | set(self.training.models)
+        bad = [c for c in self.search.container_policies if c not in known]
+        if bad:
+            raise ValueError(f"search.container_policies: {bad} is neither a policy ({', '.join(names.FIXED_CONTAINER_POLICIES)}) "
+                             "nor a model of training.models")
         return self
 
     @property

@@ -1,6 +1,6 @@
 """The one Dagster entry point: ``dagster dev`` (via pyproject's [tool.dagster]) and ``hms run`` load ``defs``.
 
-Stages, in order: objects -> layouts -> physics -> renders -> dataset -> training. The profile comes from the ``hms`` resource
+Stages, in order: objects -> layouts -> physics -> renders -> dataset -> training -> search -> tables. The profile comes from the ``hms`` resource
 (default: ``$HMS_PROFILE`` or ``quick``); outputs go under ``runs/<profile>/``.
 """
 
@@ -9,6 +9,8 @@ from dagster import Definitions
 from pipeline.assets.dataset import dataset_split, renders
 from pipeline.assets.generation import object_placements, storage_layouts
 from pipeline.assets.objects import object_library
+from pipeline.assets.search import search_episodes, table2
+from pipeline.assets.tables import paper_tables
 from pipeline.assets.training import table1, trained_models
 from pipeline.checks import (
     FILE_CHECKS,
@@ -20,7 +22,8 @@ from pipeline.checks import (
 )
 from pipeline.resources import HMSProfile
 
-ALL_ASSETS = [object_library, storage_layouts, object_placements, renders, dataset_split, trained_models, table1]
+ALL_ASSETS = [object_library, storage_layouts, object_placements, renders, dataset_split, trained_models, table1,
+              search_episodes, table2, paper_tables]
 ALL_CHECKS = [library_complete, layouts_valid, placements_verified, visibility_consistent, split_rules, *FILE_CHECKS]
 
 defs = Definitions(assets=ALL_ASSETS, asset_checks=ALL_CHECKS, resources={"hms": HMSProfile()})

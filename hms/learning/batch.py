@@ -36,6 +36,9 @@ class GraphBatch:
     place_labels: torch.Tensor  # (K,)
     obj_samples: torch.Tensor  # (M,) global object indices with a label
     obj_labels: torch.Tensor  # (M,)
+    #: (O, C) crop embeddings already computed (the search keeps one per detection, so a step
+    #: runs the message passing, not the CNN); None: the model encodes the crops
+    obj_codes: torch.Tensor | None = None
 
     @property
     def n_graphs(self) -> int:

@@ -93,7 +93,7 @@ class GraphFeatures:
         return np.nonzero(self.place_level == level)[0]
 
 
-def _places(house: House) -> tuple[list, dict[int, int]]:
+def place_rows(house: House) -> tuple[list, dict[int, int]]:
     """(key, level, parent index, label, volume) of every place, rooms first, then containers,
     then shelves; and each node's index by ``id(node)``."""
     rows: list[tuple[str, int, int, str, float]] = []
@@ -137,7 +137,7 @@ def featurise_house(house: House, text: TextVectors, dataset_dir: Path | None = 
     the start's detections (ids, boxes, crops): the search's view after removals. ``targets`` are
     the objects to describe as possible targets (default: the test target and the training
     candidates)."""
-    places, index = _places(house)
+    places, index = place_rows(house)
     obj_ids, obj_shelf, obj_labels, obj_bbox, crops = [], [], [], [], []
     path: dict[str, tuple[int, int, int]] = {}  # every object (detected or not) -> its places
     objects: dict[str, ObjectInstance] = {}

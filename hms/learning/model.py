@@ -101,7 +101,7 @@ class HMSModel(nn.Module):
             return torch.cat([b.obj_bbox, b.obj_target_sim.unsqueeze(1)], 1)
         if v == "no_object_image":
             return torch.cat([b.obj_text, b.obj_bbox], 1)
-        crop = self.crop_encoder(crops=b.obj_crops, features=b.obj_pooled)
+        crop = b.obj_codes if b.obj_codes is not None else self.crop_encoder(crops=b.obj_crops, features=b.obj_pooled)
         if v == "no_object_label":
             return torch.cat([b.obj_bbox, crop], 1)
         return torch.cat([b.obj_text, b.obj_bbox, crop], 1)

@@ -201,6 +201,16 @@ def text_vectors(texts: Iterable[str], encoder: str, cache: Path | None = None) 
                        {t: entries[t][1] for t in texts})
 
 
+def cached_text_vectors(cache: Path, encoder: str) -> TextVectors:
+    """Every vector a cache holds, encoding nothing (a worker reading what its stage built)."""
+    entries = _read_cache(Path(cache), encoder)
+    if not entries:
+        raise FileNotFoundError(f"{cache}: no {encoder} text vectors; rebuild them (rerun the stage)")
+    dim = len(next(iter(entries.values()))[0])
+    return TextVectors(encoder, dim, {t: np.asarray(v, np.float32) for t, (v, _) in entries.items()},
+                       {t: o for t, (_, o) in entries.items()})
+
+
 def build_text_vectors(houses: Iterable[House], encoder: str, cache: Path | None = None) -> TextVectors:
     """The text vectors of every string in ``houses`` (both splits of a dataset, normally)."""
     return text_vectors(dataset_texts(houses), encoder, cache)

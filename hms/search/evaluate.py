@@ -1,0 +1,251 @@
+"""Every policy pair on every test scene graph, sharded like the generation stages.
+
+Files (under ``runs/<profile>/search/``):
+    shard-00000.json        the episodes of ``search.houses_per_shard`` test houses, every pair:
+                            per episode the pair, target, whether it was found, the action count
+                            by kind and every action (kind, node, label, score)
+    shard-00000.files.json  the shard's record (sha256 of every file it wrote)
+    figures/example_<house>.png   Figure 5: the target's shelf as the HMS x HMS search first saw
+                            it, each visible object's box coloured by its HMS score
+
+A shard's inputs are its houses' scene graph files and the checkpoints of the models it uses
+(plus the ``search`` and ``detector`` sections of the profile): a rerun reuses every shard whose
+inputs are unchanged and whose files are intact. The episodes do not depend on the worker count
+or on which shards ran where: the random policies draw from a generator seeded by (search seed,
+house index, row, column), and torch runs on one thread in a shard.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Callable
+
+from hms.config import Profile
+from hms.paths import assets_dir, profile_dir
+from hms.search.names import FIXED_CONTAINER_POLICIES, OBJECT_POLICY_MODEL
+from hms.shards import FILES, Shard, StageResult, run_shards
+
+#: the stage's own files besides the shard files (for pruning stale ones)
+SEARCH_FILES = ("figures/example_*.png",)
+#: encoder of each non-model container policy that reads text vectors
+POLICY_TEXT = {"word_vector": "glove", "sentence_similarity": "minilm"}
+
+
+def search_dir(profile: Profile) -> Path:
+    return profile_dir(profile.name) / "search"
+
+
+@dataclass(frozen=True)
+class PairPlan:
+    """Which rows and columns run on this profile, and what was left out and why."""
+
+    rows: tuple[str, ...]
+    columns: tuple[str, ...]
+    skipped: tuple[tuple[str, str], ...]  # (policy, reason)
+
+    @property
+    def pairs(self) -> list[tuple[str, str]]:
+        return [(r, c) for r in self.rows for c in self.columns]
+
+    def models(self) -> list[str]:
+        """The trained models the pairs use."""
+        need = [r for r in self.rows if r not in FIXED_CONTAINER_POLICIES]
+        for c in self.columns:
+            if c in OBJECT_POLICY_MODEL:
+                need.append(OBJECT_POLICY_MODEL[c])
+        return sorted(set(need))
+
+    def encoders(self, profile: Profile) -> list[str]:
+        enc = {POLICY_TEXT[r] for r in self.rows if r in POLICY_TEXT}
+        enc |= {profile.training.models[m].text_encoder for m in self.models()}
+        return sorted(enc)
+
+
+def plan_pairs(profile: Profile) -> PairPlan:
+    """The profile's rows and columns; model rows and columns whose model the profile does not
+    train are left out (and said so)."""
+    trained = set(profile.training.models)
+    rows, skipped = [], []
+    for r in profile.search.container_policies:
+        if r in FIXED_CONTAINER_POLICIES or r in trained:
+            rows.append(r)
+        else:
+            skipped.append((r, "not in training.models"))
+    cols = []
+    for c in profile.search.object_policies:
+        m = OBJECT_POLICY_MODEL.get(c)
+        if m is None or m in trained:
+            cols.append(c)
+        else:
+            skipped.append((c, f"needs the model {m}, not in training.models"))
+    if not rows or not cols:
+        from hms.config import ConfigError
+
+        raise ConfigError(f"search: no policy pair can run ({'; '.join(f'{p}: {w}' for p, w in skipped)})")
+    return PairPlan(tuple(rows), tuple(cols), tuple(skipped))
+
+
+def _test_rows(profile: Profile) -> list[dict]:
+    from hms.io import read_json
+
+    index = profile_dir(profile.name) / "dataset" / "index.json"
+    if not index.exists():
+        raise FileNotFoundError(f"{index} is missing: materialise dataset_split first "
+                                f"(hms run --profile {profile.name} --select '*dataset_split')")
+    return list(read_json(index)["test"])
+
+
+def search_shards(profile: Profile) -> list[Shard]:
+    from hms.learning.stage import models_dir
+
+    plan = plan_pairs(profile)
+    rows = _test_rows(profile)
+    test_dir = profile_dir(profile.name) / "dataset" / "test"
+    ckpts = []
+    for m in plan.models():
+        p = models_dir(profile) / f"{m}.pt"
+        if not p.exists():
+            raise FileNotFoundError(f"{p} is missing: materialise trained_models first "
+                                    f"(hms run --profile {profile.name} --select trained_models)")
+        ckpts.append(p)
+    k = profile.search.houses_per_shard
+    priors = assets_dir() / profile.generation.priors_train
+    out = []
+    for i in range(0, len(rows), k):
+        files = tuple(test_dir / r["file"] for r in rows[i : i + k])
+        out.append(Shard("search", "test", i // k, search_dir(profile) / f"shard-{i // k:05d}.json",
+                         files + tuple(ckpts) + (priors,), profile.digest("search", "detector", "render", "training"),
+                         profile.source))
+    return out
+
+
+# --- the worker ------------------------------------------------------------------------------
+
+@lru_cache(maxsize=2)
+def _resources(profile_ref: str, models: tuple[str, ...], encoders: tuple[str, ...], stamp: tuple):
+    """Text vectors, training priors and the models, once per worker process (``stamp``: the
+    checkpoints' mtimes, so a retrained model is read again)."""
+    from hms.generation import _cached_profile
+    from hms.learning.checkpoint import load_checkpoint
+    from hms.learning.data import dataset_info
+    from hms.learning.stage import models_dir
+    from hms.learning.text import cached_text_vectors
+    from hms.priors import load_priors
+    from hms.search.policies import Resources
+
+    profile = _cached_profile(profile_ref)
+    root = profile_dir(profile.name)
+    info = dataset_info(root / "dataset")
+    text = {enc: cached_text_vectors(root / "features" / f"text_{enc}.npz", enc) for enc in encoders}
+    loaded = {m: load_checkpoint(models_dir(profile) / f"{m}.pt", expect_data=info).model for m in models}
+    return Resources(text, load_priors(profile, "train"), loaded)
+
+
+def _search_worker(shard: Shard) -> dict:
+    import numpy as np
+    import torch
+
+    from hms.generation import _cached_profile
+    from hms.io import atomic_write_text
+    from hms.scene_graph import House, dumps
+    from hms.io import read_json
+    from hms.search.env import HouseData, SearchEnv
+    from hms.search.policies import EpisodePolicies
+    from hms.search.procedure import run_search
+
+    profile = _cached_profile(shard.profile_ref)
+    plan = plan_pairs(profile)
+    cfg = profile.search
+    models = tuple(plan.models())
+    stamp = tuple((m, (profile_dir(profile.name) / "models" / f"{m}.pt").stat().st_mtime_ns) for m in models)
+    res = _resources(shard.profile_ref, models, tuple(plan.encoders(profile)), stamp)
+    n_houses = sum(1 for p in shard.inputs if p.parent.name == "test" and p.suffix == ".json")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # the same floats whatever the machine's core count
+    episodes, figures = [], []
+    stats: Counter = Counter()
+    t0 = time.perf_counter()
+    try:
+        for path in shard.inputs[:n_houses]:
+            house = House.from_dict(read_json(path))
+            data = HouseData(house, profile_dir(profile.name) / "dataset", profile.detector.min_visible,
+                             profile.detector.occluder_min_fraction)
+            for ri, row in enumerate(plan.rows):
+                for ci, col in enumerate(plan.columns):
+                    env = SearchEnv(data, profile.render.crop_size, profile.render.crop_scale)
+                    rng = np.random.default_rng([cfg.seed, house.index, ri, ci])
+                    pol = EpisodePolicies(row, col, env, res, rng)
+                    first_view = {}
+                    example = row == "hms" and col == "hms" and house.index < cfg.examples
+
+                    def hook(env_, shelf, dets, scores, _fv=first_view):
+                        if shelf == env_.data.target_shelf and not _fv:
+                            _fv.update(detections=list(dets), scores=list(scores),
+                                       removed=frozenset(env_.removed.get(shelf, set())))
+
+                    t_ep = time.perf_counter()
+                    r = run_search(env, pol, cfg.initial_threshold, cfg.max_actions, hook if example else None)
+                    stats["episodes"] += 1
+                    stats["found"] += int(r.found)
+                    stats["bound_hit"] += int(r.bound_hit)
+                    stats["actions"] += r.n_actions
+                    stats[f"seconds/{row}/{col}"] += time.perf_counter() - t_ep
+                    episodes.append({
+                        "house": house.id, "index": house.index, "target": house.target,
+                        "description": data.target.description, "row": row, "column": col,
+                        "found": r.found, "actions": r.n_actions, "passes": r.passes, "bound_hit": r.bound_hit,
+                        "counts": r.counts(),
+                        "steps": [[a.kind, a.node, a.label, a.score] for a in r.actions],
+                    })
+                    if example and first_view:
+                        from hms.search.figures import example_figure
+
+                        out = search_dir(profile) / "figures" / f"example_{house.id}.png"
+                        example_figure(data, first_view, out)
+                        figures.append(out)
+            stats["houses"] += 1
+    finally:
+        torch.set_num_threads(threads)
+    stats["seconds"] = time.perf_counter() - t0
+    meta = {"stage": "search", "shard": shard.index, "profile": profile.name, "rows": list(plan.rows),
+            "columns": list(plan.columns), "input_digest": shard.input_digest()}
+    atomic_write_text(shard.output, dumps({"meta": meta, "episodes": episodes}, indent=None))
+    return {**stats, FILES: figures}
+
+
+def ensure_text_vectors(profile: Profile, encoders: list[str]) -> None:
+    """Every text of the dataset in the profile's text caches (the workers only read them)."""
+    from hms.learning.data import SPLITS, load_split
+    from hms.learning.text import build_text_vectors
+
+    root = profile_dir(profile.name)
+    houses = None
+    for enc in encoders:
+        if houses is None:
+            houses = [h for s in SPLITS for h in load_split(root / "dataset", s)]
+        build_text_vectors(houses, enc, root / "features" / f"text_{enc}.npz")
+
+
+def run_evaluation(profile: Profile, progress: Callable[[int, int, str], None] | None = None) -> StageResult:
+    """Run (or reuse) every evaluation shard of the profile."""
+    plan = plan_pairs(profile)
+    shards = search_shards(profile)
+    ensure_text_vectors(profile, plan.encoders(profile))
+    return run_shards(shards, _search_worker, profile.worker_count(), progress, prune=SEARCH_FILES)
+
+
+def load_episodes(profile: Profile):
+    """Every episode of the profile's evaluation as a pandas DataFrame (one row each)."""
+    import pandas as pd
+
+    from hms.io import read_record
+
+    rows = []
+    for s in search_shards(profile):
+        rows += read_record(s.output, lambda d: d["episodes"], "search shard")
+    df = pd.DataFrame(rows)
+    return df

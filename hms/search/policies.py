@@ -1,0 +1,181 @@
+"""Scores that steer the search: container policies (rooms, containers, shelves) and object
+policies (which visible object to remove next). Every score lies in [0, 1] but the raw cosines.
+
+Container policies (Table II's rows):
+
+- ``oracle``: 1.0 on the target's room, container and shelf, 0.0 elsewhere.
+- ``random``: one uniform draw per node and episode.
+- ``word_vector``: the cosine of the node's label vector (GloVe) and the target description's,
+  as the authors' ``WordVecModel`` (shelves are all "shelf").
+- ``most_likely``: the training priors' P(room | category) and P(container label | category)
+  (:func:`hms.learning.baselines.most_likely_tables`); every shelf 1.0.
+- ``hms`` or any trained model's name: the model's sigmoid scores on the graph observed so far
+  (rooms, containers, shelves and the detections of the shelves looked at).
+- beyond the paper, ``sentence_similarity``: the cosine of the all-MiniLM-L6-v2 vectors of the
+  node's label and the target description (semantic affinity without learning).
+
+Object policies (Table II's columns):
+
+- ``oracle``: 1.0 for the next object of the target's stored minimal removal sequence
+  (:meth:`hms.observe.ShelfView.minimal_removals`), 0.0 for every other object: on the target's
+  shelf it removes exactly that sequence; on another shelf its scores tell nothing (as the
+  authors' oracle, which knows only what occludes the target).
+- ``random``: a fresh uniform draw per visible object and step.
+- ``nearest`` / ``largest``: -y of the object's position (closer to the camera) / its visible
+  box's area, min-max normalised over the shelf's visible objects (as Table I's baselines).
+- ``context_vector``: the ``hms_context_vector`` model's object scores.
+- ``hms``: the HMS model's object scores (in a row of another trained model: that model's).
+
+The object-level skip threshold applies to the learned object policies only, as in the authors'
+evaluation: ``random``, ``nearest`` and ``largest`` remove visible objects until the target is
+found or none is left (``oracle`` too, on a shelf without the target): the columns differ by how
+they dig where the target is, and the learned ones also by when they give a shelf up.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from hms.learning.batch import collate, cosine
+from hms.learning.baselines import most_likely_tables
+from hms.learning.features import CONTAINER, ROOM, ObjectDetection, featurise_house
+from hms.learning.model import HMSModel
+from hms.learning.sampler import full_graph
+from hms.learning.text import TextVectors
+from hms.priors import Priors
+from hms.search.env import SearchEnv
+from hms.search.names import OBJECT_POLICIES, OBJECT_POLICY_MODEL, THRESHOLDED_OBJECT_POLICIES
+
+
+
+@dataclass
+class Resources:
+    """What the policies read, loaded once per worker: text vectors per encoder, the training
+    priors' most-likely tables, and the trained models by name."""
+
+    text: dict[str, TextVectors]
+    priors: Priors
+    models: dict[str, HMSModel] = field(default_factory=dict)
+    _tables: tuple | None = None
+
+    def most_likely(self):
+        if self._tables is None:
+            self._tables = most_likely_tables(self.priors)
+        return self._tables
+
+
+class ModelScores:
+    """A trained model's scores of the observed graph of one episode, recomputed only when the
+    graph changes (``env.version``). Each detection's crop goes through the CNN once (its first
+    crop is kept, :mod:`hms.search.env`), so a step costs the message passing, not the CNN."""
+
+    def __init__(self, model: HMSModel, text: TextVectors, env: SearchEnv) -> None:
+        self.model, self.text, self.env = model, text, env
+        self._version = -1
+        self.place: dict[str, float] = {}
+        self.objects: dict[str, float] = {}
+        self._codes: dict[str, torch.Tensor] = {}
+
+    @torch.inference_mode()
+    def refresh(self) -> None:
+        env = self.env
+        if env.version == self._version:
+            return
+        target = env.house.target
+        g = featurise_house(env.house, self.text, with_crops=False, observed=env.observed(), targets=[target])
+        b = collate([g], [full_graph(g, 0, target)], crops="none")
+        if self.model.crop_encoder is not None:
+            new = [d for d in _detections(env) if d.id not in self._codes]
+            if new:
+                crops = torch.from_numpy(np.stack([d.crop for d in new]))
+                for d, code in zip(new, self.model.crop_encoder(crops=crops)):
+                    self._codes[d.id] = code
+            b.obj_codes = (torch.stack([self._codes[o] for o in g.obj_ids]) if g.obj_ids
+                           else torch.zeros((0, self.model.config.crop_dim)))
+        s = self.model(b)
+        self.place = dict(zip(g.place_keys, torch.sigmoid(s.place_logits).tolist()))
+        self.objects = dict(zip(g.obj_ids, torch.sigmoid(s.obj_logits).tolist()))
+        self._version = env.version
+
+
+def _detections(env: SearchEnv) -> list[ObjectDetection]:
+    return [d for k in env.data.shelves for d in (env.detections(k) or [])]
+
+
+def _minmax(values: np.ndarray) -> np.ndarray:
+    lo, hi = float(values.min()), float(values.max())
+    return np.ones_like(values) if hi - lo < 1e-12 else (values - lo) / (hi - lo)
+
+
+class EpisodePolicies:
+    """The container and object policy of one episode (one policy pair on one house)."""
+
+    def __init__(self, row: str, column: str, env: SearchEnv, res: Resources, rng: np.random.Generator) -> None:
+        self.row, self.column, self.env, self.res, self.rng = row, column, env, res, rng
+        self.thresholded = column in THRESHOLDED_OBJECT_POLICIES
+        self._models: dict[str, ModelScores] = {}
+        self._fixed: dict[str, float] = {}  # container scores that do not change in an episode
+        d = env.data
+        target = d.target
+        if row == "oracle":
+            path = set(d.target_path())
+            self._fixed = {k: float(k in path) for k in d.keys}
+        elif row == "random":
+            self._fixed = dict(zip(d.keys, rng.uniform(size=len(d.keys)).tolist()))
+        elif row in ("word_vector", "sentence_similarity"):
+            tv = res.text["glove" if row == "word_vector" else "minilm"]
+            sims = cosine(tv.stack(d.label[k] for k in d.keys), tv[target.description])
+            self._fixed = dict(zip(d.keys, sims.astype(float).tolist()))
+        elif row == "most_likely":
+            room_p, label_p = res.most_likely()
+            cat = target.category
+            for k in d.keys:
+                lvl = d.level[k]
+                room = d.label[k.split("/")[0]]
+                self._fixed[k] = (room_p.get(cat, {}).get(room, 0.0) if lvl == ROOM else
+                                  label_p.get(cat, {}).get(d.label[k], 0.0) if lvl == CONTAINER else 1.0)
+        elif row not in res.models:
+            raise ValueError(f"container policy {row!r}: no such policy or trained model")
+        if column in OBJECT_POLICY_MODEL:
+            name = OBJECT_POLICY_MODEL[column]
+            self.object_model = row if (column == "hms" and row in res.models) else name
+            if self.object_model not in res.models:
+                raise ValueError(f"object policy {column!r} needs the trained model {self.object_model!r}")
+        elif column not in OBJECT_POLICIES:
+            raise ValueError(f"object policy {column!r}: no such policy")
+        self._removals = list(target.removals or [])
+
+    def _scores(self, name: str) -> ModelScores:
+        if name not in self._models:
+            self._models[name] = ModelScores(self.res.models[name], self.res.text[self.res.models[name].config.text_encoder],
+                                             self.env)
+        m = self._models[name]
+        m.refresh()
+        return m
+
+    def place_score(self, key: str) -> float:
+        if self._fixed:
+            return self._fixed[key]
+        return self._scores(self.row).place[key]
+
+    def object_scores(self, shelf: str, detections: list[ObjectDetection]) -> list[float]:
+        """Scores of ``detections`` (the visible objects of ``shelf``, in the detector's order)."""
+        c = self.column
+        if not detections:
+            return []
+        if c == "oracle":
+            removed = self.env.removed.get(shelf, set())
+            nxt = next((o for o in self._removals if o not in removed), None) if shelf == self.env.data.target_shelf else None
+            return [float(d.id == nxt) for d in detections]
+        if c == "random":
+            return self.rng.uniform(size=len(detections)).tolist()
+        if c == "nearest":
+            y = np.array([-self.env.data.objects[d.id].pose.position[1] for d in detections])
+            return _minmax(y).tolist()
+        if c == "largest":
+            return _minmax(np.array([d.bbox[2] * d.bbox[3] for d in detections])).tolist()
+        m = self._scores(self.object_model)
+        return [m.objects[d.id] for d in detections]
