@@ -1,5 +1,7 @@
-# Dagster instance for this repository: `hms dev` / `hms run` set DAGSTER_HOME to the repository
-# root so that this file is used. Everything Dagster stores goes under runs/dagster/.
+# Dagster instance settings. `hms run` / `hms dev` give each profile its own instance made from
+# this file, with the storage moved to runs/<profile>/dagster/; plain
+# `DAGSTER_HOME=$PWD dagster dev` (or HMS_DAGSTER_HOME=$PWD) uses this file as it is: one shared
+# instance under runs/dagster/.
 storage:
   sqlite:
     base_dir: runs/dagster/storage

@@ -274,6 +274,11 @@ class SearchConfig(_Strict):
     bootstrap: Annotated[int, Field(ge=100, le=100000)] = 1000
     #: Figure 5: this many example shelves (HMS x HMS episodes, the target's shelf as first seen)
     examples: Annotated[int, Field(ge=0, le=50)] = 4
+    #: episode logs (MCAP and Rerun) of these pairs ("row x column"); null logs every pair. The
+    #: HMS and oracle pairs are always logged
+    log_pairs: list[str] | None = None
+    #: JPEG quality of the shelf images in the episode logs
+    log_jpeg_quality: Annotated[int, Field(ge=10, le=95)] = 75
 
     @model_validator(mode="after")
     def _known(self) -> "SearchConfig":
@@ -288,6 +293,9 @@ class SearchConfig(_Strict):
             raise ValueError(f"object_policies: unknown {bad}; choose from {', '.join(names.OBJECT_POLICIES)}")
         import re
 
+        for p in self.log_pairs or []:
+            if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]* x [A-Za-z0-9][A-Za-z0-9_-]*", p):
+                raise ValueError(f"log_pairs: {p!r} is not 'row x column' (e.g. 'hms x hms')")
         for c in self.container_policies:
             if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]*", c):
                 raise ValueError(f"container_policies: {c!r} is not a plain name")
@@ -308,6 +316,9 @@ class Profile(_Strict):
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
     #: worker processes for sharded stages; 0 = one per CPU core
     workers: Annotated[int, Field(ge=0, le=64)] = 0
+    #: a Dask scheduler address (tcp://host:8786) to run the sharded stages on; empty: the local
+    #: process pool. HMS_DASK_SCHEDULER overrides it (docs/SCALING.md)
+    scheduler: Annotated[str, Field(max_length=500, pattern=r"^$|^(tcp|tls|inproc|ucx)://\S+$")] = ""
     objects: ObjectsConfig = ObjectsConfig()
     generation: GenerationConfig = GenerationConfig()
     physics: PhysicsConfig = PhysicsConfig()
@@ -340,7 +351,10 @@ class Profile(_Strict):
     @model_validator(mode="after")
     def _search_rows_exist(self) -> "Profile":
         names = _search_names()
-        known = set(names.FIXED_CONTAINER_POLICIES) | set(names.EXTRA_CONTAINER_POLICIES) | set(self.training.models)
+        # the default rows are always allowed (a model row whose model is not trained is left out
+        # at run time, and said so); any other name must be a policy or a trained model
+        known = (set(names.FIXED_CONTAINER_POLICIES) | set(names.CONTAINER_POLICIES)
+                 | set(names.EXTRA_CONTAINER_POLICIES) | set(self.training.models))
         bad = [c for c in self.search.container_policies if c not in known]
         if bad:
             raise ValueError(f"search.container_policies: {bad} is neither a policy ({', '.join(names.FIXED_CONTAINER_POLICIES)}) "

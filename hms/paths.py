@@ -2,9 +2,8 @@
 
 The package is installed in editable mode from the repository, so the repository root is the
 parent of this package. ``HMS_ROOT`` overrides it (a copy of ``assets/`` elsewhere);
-``HMS_RUNS`` moves the outputs (tests use a temporary directory); ``HMS_DAGSTER_HOME`` moves the
-Dagster instance that ``hms run`` and ``hms dev`` use (default: the repository's ``dagster.yaml``,
-storage under ``runs/dagster``).
+``HMS_RUNS`` moves the outputs (tests use a temporary directory), the profiles' Dagster instances
+(``runs/<profile>/dagster``) with them; ``HMS_DAGSTER_HOME`` names one instance for every profile.
 """
 
 from __future__ import annotations
@@ -33,11 +32,28 @@ def runs_dir() -> Path:
     return Path(env).resolve() if env else repo_root() / "runs"
 
 
-def dagster_home() -> Path:
-    """The directory of the Dagster instance (its ``dagster.yaml``): ``HMS_DAGSTER_HOME`` or the
-    repository root (whose ``dagster.yaml`` keeps everything under ``runs/dagster``)."""
+def dagster_home(profile_name: str | None = None) -> Path:
+    """The directory of the Dagster instance (its ``dagster.yaml``) that ``hms run`` and ``hms dev``
+    use for a profile: ``HMS_DAGSTER_HOME`` if set, else the profile's own instance
+    ``runs/<profile>/dagster/`` (one instance per profile: another profile's materialisations never
+    make this one's assets look stale). Without a profile: the repository root, whose
+    ``dagster.yaml`` keeps a shared instance under ``runs/dagster`` (plain ``dagster dev``)."""
     env = os.environ.get("HMS_DAGSTER_HOME")
-    return Path(env).resolve() if env else repo_root()
+    if env:
+        return Path(env).resolve()
+    if profile_name is None:
+        return repo_root()
+    return profile_dir(profile_name) / "dagster"
+
+
+def instance_yaml(home: Path) -> str:
+    """The ``dagster.yaml`` of a profile's instance: the repository's, with its storage moved into
+    ``home`` (absolute paths, so the instance works from any working directory)."""
+    text = (repo_root() / "dagster.yaml").read_text()
+    body = "\n".join(line for line in text.splitlines() if not line.startswith("#"))
+    return (f"# A profile's own Dagster instance, written by hms from the repository's dagster.yaml:\n"
+            f"# everything Dagster stores for this profile goes under {home}.\n"
+            + body.replace("base_dir: runs/dagster", f"base_dir: {home}").lstrip("\n") + "\n")
 
 
 def profile_name_problem(name: object) -> str | None:

@@ -16,6 +16,7 @@ import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Callable
 
@@ -225,6 +226,22 @@ class StageResult:
             self.stats[k] = self.stats.get(k, 0) + v
 
 
+def _scheduler(shards: list[Shard]) -> str | None:
+    """The Dask scheduler address the shards go to: ``HMS_DASK_SCHEDULER``, else the profile's
+    ``scheduler`` (None: the local process pool). See :mod:`hms.scaleout`."""
+    env = os.environ.get("HMS_DASK_SCHEDULER", "").strip()
+    if env:
+        return env
+    if not shards or not shards[0].profile_ref:
+        return None
+    from hms.config import load_profile
+
+    try:
+        return load_profile(shards[0].profile_ref).scheduler or None
+    except Exception:
+        return None
+
+
 def _run_one(worker: Callable[[Shard], dict], shard: Shard) -> dict:
     """Run a shard and write its stats beside its data file, in the worker (so that a failing
     sibling shard cannot leave a finished one without them)."""
@@ -267,7 +284,17 @@ def run_shards(
     total, done = len(shards), len(result.reused)
     if progress:
         progress(done, total, f"{done} shard(s) up to date, {len(todo)} to run")
-    if todo:
+    scheduler = _scheduler(shards)
+    if todo and scheduler:
+        from hms.scaleout import run_on_cluster
+
+        for s, stats in run_on_cluster(scheduler, partial(_run_one, worker), todo):
+            result.add_stats(stats)
+            result.ran.append(s.name)
+            done += 1
+            if progress:
+                progress(done, total, s.name)
+    elif todo:
         if workers <= 1 or len(todo) == 1:
             for s in todo:
                 result.add_stats(_run_one(worker, s))

@@ -6,11 +6,13 @@
     hms profiles                                  list and validate the run profiles
     hms objects --profile ci [--json]             list the object library
     hms show-shelf --profile ci --house test_00000    a PNG of a shelf with detections and the target
-    hms tables --profile ci                       print Table I
+    hms tables --profile ci [--table 1|2]         print Tables I and II
     hms mlflow --profile ci                       the MLflow UI of the training runs on http://127.0.0.1:5000
+    hms episodes --profile ci [--pair "hms x hms"]   list the search episodes
+    hms replay --profile ci EPISODE [--web]      an episode in the Rerun viewer (web: on 127.0.0.1)
 
-Runs go through the Dagster instance of the repository's ``dagster.yaml`` (storage under
-``runs/dagster``; ``HMS_DAGSTER_HOME`` points elsewhere), so they show up in ``hms dev``.
+Runs go through the profile's own Dagster instance (``runs/<profile>/dagster``; ``HMS_DAGSTER_HOME``
+names one instance for all), so they show up in ``hms dev --profile <profile>``.
 
 Bad input (a profile, an option, a missing or corrupt file, a missing package) exits with
 status 2 and one message naming the file, key or option; a failed run or check with status 1.
@@ -37,20 +39,32 @@ MAX_IMAGE_SIDE = 8192  # show-shelf: pixels on the longer side of the PNG
 PORT_RANGE = (1, 65535)
 
 
-def _dagster_home() -> Path:
-    home = dagster_home()
-    if not home.is_dir():
-        raise ConfigError(f"HMS_DAGSTER_HOME={home}: not a directory; create it (mkdir -p {home}) "
-                          f"or unset HMS_DAGSTER_HOME to use the repository's instance (runs/dagster)")
+def _dagster_home(profile_name: str) -> Path:
+    """The profile's Dagster instance (created with its ``dagster.yaml`` on first use), or the one
+    ``HMS_DAGSTER_HOME`` names (which must exist)."""
+    from hms.io import atomic_write_text
+    from hms.paths import instance_yaml
+
+    home = dagster_home(profile_name)
+    if os.environ.get("HMS_DAGSTER_HOME"):
+        if not home.is_dir():
+            raise ConfigError(f"HMS_DAGSTER_HOME={home}: not a directory; create it (mkdir -p {home}) "
+                              f"or unset HMS_DAGSTER_HOME to use the profile's own instance (runs/<profile>/dagster)")
+        return home
+    home.mkdir(parents=True, exist_ok=True)
+    want = instance_yaml(home)
+    cfg = home / "dagster.yaml"
+    if not cfg.exists() or cfg.read_text() != want:
+        atomic_write_text(cfg, want)
     return home
 
 
-def _instance():
+def _instance(profile_name: str):
     from dagster import DagsterInstance
 
-    home = _dagster_home()
-    os.environ.setdefault("DAGSTER_HOME", str(home))
-    os.chdir(repo_root())  # dagster.yaml's storage paths are relative to the repository root
+    home = _dagster_home(profile_name)
+    os.environ["DAGSTER_HOME"] = str(home)
+    os.chdir(repo_root())  # the repository's dagster.yaml (HMS_DAGSTER_HOME=repo root) has relative paths
     return DagsterInstance.from_config(str(home))
 
 
@@ -166,7 +180,9 @@ def cmd_run(args) -> int:
         resources={"hms": HMSProfile(profile=profile.source)},
         loggers={"console": _console_logger()},
     )
-    instance = _instance()
+    _dagster_home(profile.name)  # a bad HMS_DAGSTER_HOME stops here, before anything is written
+    lock = _profile_lock(profile.name, args.wait)  # held until this process exits
+    instance = _instance(profile.name)
     for run_id in fail_abandoned_runs(instance):
         print(f"hms run: run {run_id} was killed (its process is gone); marked failed", file=sys.stderr)
     result = run_defs.resolve_job_def(job_name).execute_in_process(
@@ -212,6 +228,33 @@ def cmd_run(args) -> int:
     return 0
 
 
+def _profile_lock(profile_name: str, wait: bool):
+    """One ``hms run`` per profile at a time: an exclusive lock on ``runs/<profile>/.hms-run.lock``
+    (released by the kernel when the process ends, however it ends). Another run of the profile
+    is refused with its pid, or waited for with ``--wait``: two runs would interleave writes."""
+    import fcntl
+
+    d = profile_dir(profile_name)
+    d.mkdir(parents=True, exist_ok=True)
+    f = open(d / ".hms-run.lock", "a+")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        holder = f.read().strip() or "unknown"
+        if not wait:
+            f.close()
+            raise ConfigError(f"another hms run of profile {profile_name} is running (pid {holder}); wait for it "
+                              "to end or rerun with --wait") from None
+        print(f"hms run: waiting for the running hms run of profile {profile_name} (pid {holder})", file=sys.stderr)
+        fcntl.flock(f, fcntl.LOCK_EX)
+    f.seek(0)
+    f.truncate()
+    f.write(f"{os.getpid()}\n")
+    f.flush()
+    return f
+
+
 def _process_tags() -> dict[str, str]:
     """Tags naming the process that runs a run, so that a later ``hms run`` can tell a killed run
     (kill -9, a lost machine: Dagster never hears of its end) from one still going."""
@@ -254,11 +297,11 @@ def fail_abandoned_runs(instance) -> list[str]:
 
 def cmd_dev(args) -> int:
     root = repo_root()
-    env = dict(os.environ, DAGSTER_HOME=str(_dagster_home()))
-    if args.profile:
-        env["HMS_PROFILE"] = args.profile
+    profile = load_profile(args.profile or os.environ.get("HMS_PROFILE") or "quick")
+    env = dict(os.environ, DAGSTER_HOME=str(_dagster_home(profile.name)), HMS_PROFILE=profile.source)
     cmd = [sys.executable, "-m", "dagster", "dev", "-h", "127.0.0.1", "-p", str(args.port)]
-    print(f"hms dev: Dagster UI on http://127.0.0.1:{args.port} (Ctrl-C or SIGTERM stops it)", file=sys.stderr)
+    print(f"hms dev: Dagster UI of profile {profile.name} on http://127.0.0.1:{args.port} (instance {env['DAGSTER_HOME']}; "
+          "Ctrl-C or SIGTERM stops it)", file=sys.stderr)
     # a job started in the background inherits an ignored SIGINT: restore the default handlers in
     # the child (dagster dev shuts down on SIGINT) and forward SIGINT/SIGTERM from this process
     proc = subprocess.Popen(cmd, cwd=root, env=env, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
@@ -275,12 +318,15 @@ def cmd_tables(args) -> int:
     from hms.learning.stage import tables_dir
 
     profile = load_profile(args.profile)
-    path = tables_dir(profile) / "table1.md"
+    d = tables_dir(profile)
+    name = {"both": "tables.md", "1": "table1.md", "2": "table2.md"}[args.table]
+    path = d / name
     if not path.exists():
-        raise FileNotFoundError(f"{path} is missing: materialise table1 first (hms run --profile {profile.name} "
-                                "--select '*table1')")
+        asset = {"both": "paper_tables", "1": "table1", "2": "table2"}[args.table]
+        raise FileNotFoundError(f"{path} is missing: materialise {asset} first (hms run --profile {profile.name} "
+                                f"--select '*{asset}')")
     print(path.read_text().rstrip())
-    print(f"\n(CSV and LaTeX beside it: {path.parent})", file=sys.stderr)
+    print(f"\n(CSV, LaTeX and Figure 4 beside it: {d})", file=sys.stderr)
     return 0
 
 
@@ -298,6 +344,53 @@ def cmd_mlflow(args) -> int:
           "(Ctrl-C or SIGTERM stops it)", file=sys.stderr)
     proc = subprocess.Popen(cmd, env=dict(os.environ, MLFLOW_ENABLE_TELEMETRY="false", DO_NOT_TRACK="true"),
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL), start_new_session=False)
+
+    def forward(signum, frame):
+        proc.send_signal(signal.SIGINT)
+
+    signal.signal(signal.SIGINT, forward)
+    signal.signal(signal.SIGTERM, forward)
+    return proc.wait()
+
+
+def cmd_episodes(args) -> int:
+    from hms.episodes.index import read_index
+
+    profile = load_profile(args.profile)
+    df = read_index(profile)
+    if args.pair:
+        want = set(args.pair)
+        df = df[(df["row"] + " x " + df["column"]).isin(want)]
+        if df.empty:
+            raise ConfigError(f"--pair {', '.join(args.pair)}: no such pair in {profile.name}'s episodes "
+                              "(pairs are 'row x column', e.g. 'hms x hms')")
+    if args.logged:
+        df = df[df["logged"]]
+    print(f"{'episode':46s} {'actions':>7s} found  logged")
+    for r in df.to_dict("records"):
+        print(f"{r['episode']:46s} {r['actions']:7d} {'yes' if r['found'] else 'NO ':5s}  "
+              f"{'yes' if r['logged'] else 'no'}")
+    n_logged = int(df["logged"].sum())
+    print(f"\n{len(df)} episode(s), {n_logged} logged; `hms replay --profile {profile.name} EPISODE` opens one",
+          file=sys.stderr)
+    return 0
+
+
+def cmd_replay(args) -> int:
+    from hms.episodes.replay import resolve_recording, viewer_command, web_url
+
+    profile = load_profile(args.profile)
+    path = resolve_recording(profile, args.episode)
+    if not args.web and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise ConfigError("no display for the native Rerun viewer: use --web (the web viewer on 127.0.0.1)")
+    cmd = viewer_command(path, args.web, args.port, args.grpc_port)
+    env = dict(os.environ, RERUN_ANALYTICS="0")
+    if args.web:
+        print(f"hms replay: {path.name} in Rerun's web viewer: {web_url(args.port, args.grpc_port)} "
+              "(Ctrl-C or SIGTERM stops it)", file=sys.stderr)
+    else:
+        print(f"hms replay: {path.name} in the Rerun viewer", file=sys.stderr)
+    proc = subprocess.Popen(cmd, env=env, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
     def forward(signum, frame):
         proc.send_signal(signal.SIGINT)
@@ -488,9 +581,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Dagster console log level (default WARNING with progress bars, INFO without); "
                    "the run's full log is in the Dagster UI either way")
     r.add_argument("--no-progress", action="store_true", help="no progress bars (log lines only)")
+    r.add_argument("--wait", action="store_true",
+                   help="if another hms run of the profile is running, wait for it (default: refuse)")
     r.set_defaults(fn=cmd_run)
 
-    d = sub.add_parser("dev", help="start the Dagster UI (127.0.0.1) on this repository's instance")
+    d = sub.add_parser("dev", help="start the Dagster UI (127.0.0.1) on the profile's instance")
     d.add_argument("--port", type=_int_in(*PORT_RANGE), default=3000,
                    help=f"port of the UI on 127.0.0.1, {PORT_RANGE[0]}..{PORT_RANGE[1]} (default 3000)")
     d.add_argument("--profile", default=None, help="profile the UI materialises with (default $HMS_PROFILE or quick)")
@@ -504,9 +599,24 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--json", action="store_true", help="print a JSON list (keys id, category, description, source, status, ...)")
     o.add_argument("--markdown", action="store_true", help="print docs/OBJECTS.md (models, sources, licences)")
     o.set_defaults(fn=cmd_objects)
-    t = sub.add_parser("tables", help="print Table I of a profile (runs/<profile>/tables/)")
+    t = sub.add_parser("tables", help="print Tables I and II of a profile (runs/<profile>/tables/)")
     t.add_argument("--profile", default="quick")
+    t.add_argument("--table", choices=("both", "1", "2"), default="both", help="which table (default: both)")
     t.set_defaults(fn=cmd_tables)
+
+    e = sub.add_parser("episodes", help="list a profile's search episodes and whether each was logged")
+    e.add_argument("--profile", default="quick")
+    e.add_argument("--pair", action="append", help="only this pair, 'row x column' (repeatable)")
+    e.add_argument("--logged", action="store_true", help="only episodes with logs")
+    e.set_defaults(fn=cmd_episodes)
+    r = sub.add_parser("replay", help="open a search episode in the Rerun viewer (--web: the web viewer on 127.0.0.1)")
+    r.add_argument("episode", help="an episode id (see `hms episodes`) or the path of its .rrd inside runs/")
+    r.add_argument("--profile", default="quick")
+    r.add_argument("--web", action="store_true", help="serve Rerun's web viewer on 127.0.0.1 and print its URL")
+    r.add_argument("--port", type=_int_in(*PORT_RANGE), default=9090, help="web viewer port (default 9090)")
+    r.add_argument("--grpc-port", type=_int_in(*PORT_RANGE), default=9876,
+                   help="port of the recording's gRPC server (default 9876)")
+    r.set_defaults(fn=cmd_replay)
 
     m = sub.add_parser("mlflow", help="serve the MLflow UI of a profile's training runs on 127.0.0.1")
     m.add_argument("--profile", default="quick")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 from pathlib import Path
 
 import pytest
@@ -75,3 +76,34 @@ def profile_file(tmp_path):
 
 def copy_tree(src: Path, dst: Path) -> None:
     shutil.copytree(src, dst, dirs_exist_ok=True)
+
+
+# --- the suite leaves the user's Dagster instances alone ------------------------------------
+
+def _user_instances() -> dict[str, tuple[int, int]]:
+    from hms.paths import repo_root
+
+    runs = repo_root() / "runs"
+    out = {}
+    for d in [runs / "dagster", *sorted(runs.glob("*/dagster"))]:
+        if d.is_dir():
+            for f in d.rglob("*"):
+                if f.is_file():
+                    st = f.stat()
+                    out[str(f)] = (st.st_size, st.st_mtime_ns)
+    return out
+
+
+def pytest_sessionstart(session):
+    session.config._hms_user_instances = _user_instances()
+
+
+def pytest_sessionfinish(session, exitstatus):
+    before = getattr(session.config, "_hms_user_instances", None)
+    if before is None:
+        return
+    after = _user_instances()
+    changed = sorted(k for k in set(before) | set(after) if before.get(k) != after.get(k))
+    if changed:
+        print(f"\nthe tests changed the user's Dagster instance(s) under runs/: {changed[:5]}", file=sys.stderr)
+        session.exitstatus = 1

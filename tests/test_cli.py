@@ -94,8 +94,11 @@ def test_corrupt_file_gives_a_message_not_a_traceback(ci_library, capsys):
         path.write_bytes(good)
 
 
-def test_the_default_dagster_instance_is_the_repositorys(monkeypatch):
-    from hms.paths import dagster_home, repo_root
+def test_each_profile_has_its_own_dagster_instance(monkeypatch, runs_dir):
+    from hms.paths import dagster_home, instance_yaml, repo_root
 
     monkeypatch.delenv("HMS_DAGSTER_HOME", raising=False)
-    assert dagster_home() == repo_root() and (repo_root() / "dagster.yaml").exists()
+    assert dagster_home("ci") == runs_dir / "ci" / "dagster" and dagster_home("quick") == runs_dir / "quick" / "dagster"
+    assert dagster_home() == repo_root() and (repo_root() / "dagster.yaml").exists()  # plain `dagster dev`
+    text = instance_yaml(runs_dir / "ci" / "dagster")
+    assert "runs/dagster" not in text and f"base_dir: {runs_dir / 'ci' / 'dagster'}" in text

@@ -11,3 +11,6 @@ generation:
   graphs_per_shard: 20
 training:
   schedule: paper
+search:
+  # episode logs (MCAP + Rerun) of the HMS and oracle pairs only (every pair: ~10 GB)
+  log_pairs: [hms x hms, oracle x oracle]

@@ -9,3 +9,6 @@ generation:
   train_graphs: 40
   test_graphs: 20
   graphs_per_shard: 5
+search:
+  # episode logs (MCAP + Rerun) of these pairs; the HMS and oracle pairs are always logged
+  log_pairs: [hms x hms, oracle x oracle, most_likely x hms, word_vector x hms, random x hms]

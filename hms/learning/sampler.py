@@ -88,6 +88,7 @@ class Sampler:
         self.graphs = graphs
         self.split = split
         self.rng = np.random.default_rng(seed)
+        self._order: list[int] = []  # the current pass's graphs still to draw (batches)
         # graphs that have something to search for
         self.usable = [i for i, g in enumerate(graphs) if self._targets(g)]
         if not self.usable:
@@ -106,14 +107,23 @@ class Sampler:
 
     def batches(self, graphs_per_batch: int) -> Iterator[list[GraphSample]]:
         """Endless batches: the usable graphs in a fresh random order each pass."""
-        order: list[int] = []
         while True:
             batch = []
             while len(batch) < graphs_per_batch:
-                if not order:
-                    order = [self.usable[i] for i in self.rng.permutation(len(self.usable))]
-                batch.append(self.draw(order.pop(0)))
+                if not self._order:
+                    self._order = [self.usable[i] for i in self.rng.permutation(len(self.usable))]
+                batch.append(self.draw(self._order.pop(0)))
             yield batch
+
+    # --- resuming an interrupted training run ------------------------------------------------
+
+    def state(self) -> dict:
+        """Everything the next batches depend on (its generator and the pass's remaining order)."""
+        return {"rng": self.rng.bit_generator.state, "order": list(self._order)}
+
+    def restore(self, state: dict) -> None:
+        self.rng.bit_generator.state = state["rng"]
+        self._order = list(state["order"])
 
     def evaluation(self, draws: int) -> list[GraphSample]:
         """``draws`` samples of every usable graph, graph by graph."""

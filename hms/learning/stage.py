@@ -9,7 +9,9 @@ Files (under ``runs/<profile>/``):
     tables/table1.{csv,md,tex}
 
 A model is trained again only when its record is missing or no longer matches: another model or
-training config, another version of the dataset (its fingerprint) or a missing checkpoint. The
+training config, another version of the dataset (its fingerprint), or a checkpoint missing or
+with other bytes than the record's sha256 (truncated, altered). An interrupted training resumes
+from its last epoch (``<name>.resume.pt``, :func:`hms.learning.train.train_model`). The
 non-learned baselines are scored on exactly the sampler's test pairs that the models are.
 """
 
@@ -23,6 +25,7 @@ from typing import Callable
 from hms.config import Profile
 from hms.io import atomic_write_text
 from hms.paths import profile_dir
+from hms.shards import file_digest
 
 #: Table I rows in the paper's order, then the rows beyond it; (row, how it is scored, paper key)
 PAPER_ROWS = (
@@ -70,6 +73,8 @@ class ModelRecord:
     graphs_per_s: float
     crops_per_s: float
     final_loss: float
+    #: sha256 of the checkpoint as written: a truncated or altered checkpoint is trained again
+    checkpoint_sha256: str = ""
     reused: bool = False
 
 
@@ -104,7 +109,8 @@ def train_profile_models(profile: Profile, progress: Callable[[str, int, int], N
             try:
                 old = json.loads(rec_path.read_text())
                 if (old.get("model") == config.to_dict() and old.get("training") == tc.to_dict()
-                        and old.get("data_fingerprint") == info.fingerprint):
+                        and old.get("data_fingerprint") == info.fingerprint
+                        and old.get("checkpoint_sha256") == file_digest(ckpt)):
                     records.append(ModelRecord(**{**old, "reused": True}))
                     continue
             except (ValueError, TypeError):
@@ -120,7 +126,8 @@ def train_profile_models(profile: Profile, progress: Callable[[str, int, int], N
                           run_id=r.run_id, table1=r.table1.to_dict() if r.table1 else None,
                           train_seconds=round(r.seconds, 3), graphs_per_s=round(r.graphs_per_s, 2),
                           crops_per_s=round(r.crops_per_s, 1),
-                          final_loss=float(sum(r.losses[-tc.batches_per_epoch:]) / max(1, len(r.losses[-tc.batches_per_epoch:]))))
+                          final_loss=float(sum(r.losses[-tc.batches_per_epoch:]) / max(1, len(r.losses[-tc.batches_per_epoch:]))),
+                          checkpoint_sha256=file_digest(ckpt))
         d = dict(rec.__dict__)
         d.pop("reused")
         atomic_write_text(rec_path, json.dumps(d, indent=1, sort_keys=True) + "\n")
@@ -223,7 +230,7 @@ def write_table1(profile: Profile, df) -> dict[str, Path]:
     atomic_write_text(paths["csv"], df.to_csv(index=False))
     atomic_write_text(paths["md"], f"# Table I ({profile.name})\n\n" + table_markdown(df) + "\n")
     tex = df[["row", "container", "paper_container", "object", "paper_object"]].to_latex(
-        index=False, na_rep="--", float_format="%.1f",
+        index=False, na_rep="--", float_format="%.1f", escape=True,
         caption=f"Table I on the {profile.name} profile: accuracy (\\%) on the test split, balanced pairs, threshold 0.5",
         label="tab:table1")
     atomic_write_text(paths["tex"], tex)

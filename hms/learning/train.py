@@ -178,6 +178,42 @@ def run_name(config: ModelConfig) -> str:
     return "-".join(parts)
 
 
+def resume_path(checkpoint: Path) -> Path:
+    """Where an unfinished training run keeps its state: ``<name>.resume.pt`` beside the checkpoint."""
+    checkpoint = Path(checkpoint)
+    return checkpoint.with_name(checkpoint.stem + ".resume.pt")
+
+
+def save_resume_state(path: Path, state: dict, config: ModelConfig, tc: TrainConfig, info) -> None:
+    """The state after a whole epoch (weights, optimizer, every random stream, the losses so far),
+    written atomically: a kill -9 at any moment leaves the previous epoch's state or this one."""
+    import io
+
+    from hms.io import atomic_write_bytes
+
+    buf = io.BytesIO()
+    torch.save({"format": "hms-resume-1", "model_config": config.to_dict(), "train_config": tc.to_dict(),
+                "data_fingerprint": info.fingerprint, **state}, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_resume_state(path: Path, config: ModelConfig, tc: TrainConfig, info) -> dict | None:
+    """The saved state if it belongs to this model, schedule and data; None otherwise (or when it
+    is unreadable: the run then starts over, it never resumes from a broken file)."""
+    if not path.exists():
+        return None
+    try:
+        saved = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception:
+        return None
+    if not isinstance(saved, dict) or saved.get("format") != "hms-resume-1":
+        return None
+    if (saved["model_config"], saved["train_config"], saved["data_fingerprint"]) != (config.to_dict(), tc.to_dict(),
+                                                                                    info.fingerprint):
+        return None
+    return saved
+
+
 def train_model(data: PreparedData, config: ModelConfig, train_config: TrainConfig, checkpoint: Path,
                 tracking_uri: str | None = None, experiment: str | None = None, name: str | None = None,
                 evaluate: bool = True, progress: ProgressFn | None = None) -> TrainResult:
@@ -216,10 +252,24 @@ def train_model(data: PreparedData, config: ModelConfig, train_config: TrainConf
             tracker.log_dict(data.text.report(), "text_vectors.json")
         losses, pacc, oacc = [], [], []
         graphs_seen = crops_seen = 0
+        state_path = resume_path(checkpoint)
+        start, before = 0, 0.0
+        saved = load_resume_state(state_path, config, tc, data.info)
+        if saved is not None:  # an interrupted run of the same model, config and data: go on from there
+            model.load_state_dict(saved["model"])
+            optimizer.load_state_dict(saved["optimizer"])
+            sampler.restore(saved["sampler"])
+            jitter_rng.bit_generator.state = saved["jitter_rng"]
+            torch.set_rng_state(saved["torch_rng"])
+            losses, pacc, oacc = saved["losses"], saved["pacc"], saved["oacc"]
+            graphs_seen, crops_seen, start, before = (saved["graphs_seen"], saved["crops_seen"], saved["step"],
+                                                      saved["seconds"])
+            if tracker:
+                tracker.set_tags({"resumed_from_step": str(start)})
         batches = sampler.batches(tc.graphs_per_batch)
         model.train()
-        t0 = time.perf_counter()
-        for step in range(tc.steps):
+        t0 = time.perf_counter() - before
+        for step in range(start, tc.steps):
             samples = next(batches)
             b = collate(data.train, samples, model.crops, jitter_rng, tc.volume_jitter, config.image_size).to(device)
             loss, r = loss_and_counts(model, b)
@@ -239,10 +289,18 @@ def train_model(data: PreparedData, config: ModelConfig, train_config: TrainConf
                 tracker.log_metrics(metrics, step)
             if progress:
                 progress(step + 1, tc.steps, metrics)
+            if (step + 1) % tc.batches_per_epoch == 0 and step + 1 < tc.steps:  # every epoch: resumable
+                save_resume_state(state_path, {
+                    "model": model.state_dict(), "optimizer": optimizer.state_dict(), "sampler": sampler.state(),
+                    "jitter_rng": jitter_rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                    "losses": losses, "pacc": pacc, "oacc": oacc, "graphs_seen": graphs_seen,
+                    "crops_seen": crops_seen, "step": step + 1, "seconds": time.perf_counter() - t0,
+                }, config, tc, data.info)
         seconds = time.perf_counter() - t0
         model.eval()
         table = evaluate_model(model, data.test, tc.eval_seed, tc.eval_draws, tc.bootstrap) if evaluate and data.test else None
         save_checkpoint(checkpoint, model, data.info, tc.to_dict())
+        state_path.unlink(missing_ok=True)  # finished: nothing to resume
         last = max(1, tc.batches_per_epoch)
         final = {"final/train_loss": float(np.mean(losses[-last:])),
                  "final/train_container_accuracy": float(np.mean(pacc[-last:])),

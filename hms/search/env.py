@@ -142,6 +142,8 @@ class SearchEnv:
     room: str | None = None  # where the agent is
     container: str | None = None
     shelf: str | None = None
+    #: called with (env, action) after every action has taken effect (the episode logs listen)
+    listeners: list = field(default_factory=list)
     _detections: dict[str, list[ObjectDetection]] = field(default_factory=dict)  # looked-at shelves, now
     _crops: dict[str, np.ndarray] = field(default_factory=dict)  # object id -> its first crop
 
@@ -186,6 +188,7 @@ class SearchEnv:
         self._place(key, ROOM)
         self._act("enter_room", key, self.data.label[key], score)
         self.room, self.container, self.shelf = key, None, None
+        self._notify()
 
     def open_container(self, key: str, score: float | None = None) -> None:
         self._place(key, CONTAINER)
@@ -193,6 +196,7 @@ class SearchEnv:
             raise InvalidAction(f"open_container {key}: not in the current room ({self.room})")
         self._act("open_container", key, self.data.label[key], score)
         self.container, self.shelf = key, None
+        self._notify()
 
     def look_shelf(self, key: str, score: float | None = None) -> list[ObjectDetection]:
         self._place(key, SHELF)
@@ -204,6 +208,7 @@ class SearchEnv:
             self._detections[key] = self._detect(key)
             self.version += 1
         self._check_found()
+        self._notify()
         return list(self._detections[key])
 
     def remove_object(self, object_id: str, score: float | None = None) -> list[ObjectDetection]:
@@ -218,7 +223,12 @@ class SearchEnv:
         self._detections[self.shelf] = self._detect(self.shelf)
         self.version += 1
         self._check_found()
+        self._notify()
         return list(self._detections[self.shelf])
+
+    def _notify(self) -> None:
+        for listener in self.listeners:
+            listener(self, self.actions[-1])
 
     # --- the simulated detector ---------------------------------------------------------------
 

@@ -7,6 +7,9 @@ Files (under ``runs/<profile>/search/``):
     shard-00000.files.json  the shard's record (sha256 of every file it wrote)
     figures/example_<house>.png   Figure 5: the target's shelf as the HMS x HMS search first saw
                             it, each visible object's box coloured by its HMS score
+    episodes/<house>/<row>__<column>.{mcap,rrd}   each logged episode as MCAP and as a Rerun
+                            recording, written while it runs (:mod:`hms.episodes`)
+    episodes.parquet        the episode index (:mod:`hms.episodes.index`)
 
 A shard's inputs are its houses' scene graph files and the checkpoints of the models it uses
 (plus the ``search`` and ``detector`` sections of the profile): a rerun reuses every shard whose
@@ -30,7 +33,9 @@ from hms.search.names import FIXED_CONTAINER_POLICIES, OBJECT_POLICY_MODEL
 from hms.shards import FILES, Shard, StageResult, run_shards
 
 #: the stage's own files besides the shard files (for pruning stale ones)
-SEARCH_FILES = ("figures/example_*.png",)
+SEARCH_FILES = ("figures/example_*.png", "episodes/*/*.mcap", "episodes/*/*.rrd")
+#: pairs whose episodes are always logged, whatever ``search.log_pairs`` says
+ALWAYS_LOGGED = ("hms x hms", "oracle x oracle")
 #: encoder of each non-model container policy that reads text vectors
 POLICY_TEXT = {"word_vector": "glove", "sentence_similarity": "minilm"}
 
@@ -166,7 +171,7 @@ def _search_worker(shard: Shard) -> dict:
     n_houses = sum(1 for p in shard.inputs if p.parent.name == "test" and p.suffix == ".json")
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the same floats whatever the machine's core count
-    episodes, figures = [], []
+    episodes, figures, logs = [], [], []
     stats: Counter = Counter()
     t0 = time.perf_counter()
     try:
@@ -181,23 +186,49 @@ def _search_worker(shard: Shard) -> dict:
                     pol = EpisodePolicies(row, col, env, res, rng)
                     first_view = {}
                     example = row == "hms" and col == "hms" and house.index < cfg.examples
+                    logged = cfg.log_pairs is None or f"{row} x {col}" in set(cfg.log_pairs) | set(ALWAYS_LOGGED)
+                    recorder = None
+                    if logged:
+                        from hms.episodes.timeline import EpisodeRecorder
 
-                    def hook(env_, shelf, dets, scores, _fv=first_view):
-                        if shelf == env_.data.target_shelf and not _fv:
+                        recorder = EpisodeRecorder(data, pol, cfg.log_jpeg_quality)
+                        env.listeners.append(recorder.on_action)
+
+                    def hook(env_, shelf, dets, scores, _fv=first_view, _example=example, _rec=recorder):
+                        if _example and shelf == env_.data.target_shelf and not _fv:
                             _fv.update(detections=list(dets), scores=list(scores),
                                        removed=frozenset(env_.removed.get(shelf, set())))
+                        if _rec is not None:
+                            _rec.on_view(env_, shelf, dets, scores)
 
                     t_ep = time.perf_counter()
-                    r = run_search(env, pol, cfg.initial_threshold, cfg.max_actions, hook if example else None)
+                    r = run_search(env, pol, cfg.initial_threshold, cfg.max_actions,
+                                   hook if (example or logged) else None)
                     stats["episodes"] += 1
                     stats["found"] += int(r.found)
                     stats["bound_hit"] += int(r.bound_hit)
                     stats["actions"] += r.n_actions
                     stats[f"seconds/{row}/{col}"] += time.perf_counter() - t_ep
+                    if recorder is not None:
+                        from hms.episodes.index import log_paths
+                        from hms.episodes.mcap_log import write_mcap
+                        from hms.episodes.rerun_log import write_rrd
+
+                        t_log = time.perf_counter()
+                        mcap, rrd = log_paths(profile, house.id, row, col)
+                        write_mcap(recorder.timeline, mcap)
+                        write_rrd(recorder.timeline, rrd)
+                        logs += [mcap, rrd]
+                        stats["logged_episodes"] += 1
+                        stats["log_bytes/mcap"] += mcap.stat().st_size
+                        stats["log_bytes/rrd"] += rrd.stat().st_size
+                        # the recorder's time inside the search is in seconds/row/col; this is the writing
+                        stats["seconds/log_writing"] += time.perf_counter() - t_log
                     episodes.append({
                         "house": house.id, "index": house.index, "target": house.target,
                         "description": data.target.description, "row": row, "column": col,
                         "found": r.found, "actions": r.n_actions, "passes": r.passes, "bound_hit": r.bound_hit,
+                        "logged": logged,
                         "counts": r.counts(),
                         "steps": [[a.kind, a.node, a.label, a.score] for a in r.actions],
                     })
@@ -214,7 +245,7 @@ def _search_worker(shard: Shard) -> dict:
     meta = {"stage": "search", "shard": shard.index, "profile": profile.name, "rows": list(plan.rows),
             "columns": list(plan.columns), "input_digest": shard.input_digest()}
     atomic_write_text(shard.output, dumps({"meta": meta, "episodes": episodes}, indent=None))
-    return {**stats, FILES: figures}
+    return {**stats, FILES: figures + logs}
 
 
 def ensure_text_vectors(profile: Profile, encoders: list[str]) -> None:
@@ -235,7 +266,11 @@ def run_evaluation(profile: Profile, progress: Callable[[int, int, str], None] |
     plan = plan_pairs(profile)
     shards = search_shards(profile)
     ensure_text_vectors(profile, plan.encoders(profile))
-    return run_shards(shards, _search_worker, profile.worker_count(), progress, prune=SEARCH_FILES)
+    result = run_shards(shards, _search_worker, profile.worker_count(), progress, prune=SEARCH_FILES)
+    from hms.episodes.index import build_index, write_index
+
+    write_index(profile, build_index(profile, load_episodes(profile)))
+    return result
 
 
 def load_episodes(profile: Profile):

@@ -98,7 +98,7 @@ def table2_markdown(df) -> str:
 def table2_latex(df, profile: str) -> str:
     pivot = df.pivot(index="row", columns="column", values="mean_actions")
     pivot = pivot.loc[list(dict.fromkeys(df["row"])), list(dict.fromkeys(df["column"]))]
-    return pivot.to_latex(float_format="%.1f", na_rep="--",
+    return pivot.to_latex(float_format="%.1f", na_rep="--", escape=True,
                           caption=f"Table II on the {profile} profile: mean actions to find the target "
                                   "(rows: container policy, columns: object policy)", label="tab:table2")
 

@@ -1,0 +1,93 @@
+"""Search episodes per second per policy pair, with a fixed reference timed in the same run.
+
+    python benchmarks/search.py [--profile quick] [--houses 20] [--rows oracle,random,...]
+        [--columns oracle,random,...]
+
+On the profile's test houses (its dataset and trained models must exist: ``hms run`` first),
+every pair runs its episodes in this process on one thread, each house's layers loaded before
+the clock starts (as an evaluation shard keeps them for all its pairs). Prints one JSON line per
+pair (episodes/s, mean actions, ms per action) and the reference at the start and the end: a
+fixed numpy z-buffer composite of 8 random 120x160 layers into a 240x320 image, best of 30. This
+VM's speed varies ~2x between days; a reference that moved means the machine was busy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+
+def reference() -> float:
+    """ms of a fixed composite of 8 layers (what the detector does after every removal)."""
+    rng = np.random.default_rng(0)
+    layers = [(rng.integers(0, 120), rng.integers(0, 160), rng.random((120, 160), dtype=np.float32),
+               rng.integers(0, 255, (120, 160, 3), dtype=np.uint8)) for _ in range(8)]
+    best = 9.0
+    for _ in range(30):
+        t = time.perf_counter()
+        depth = np.full((240, 320), np.inf, np.float32)
+        rgb = np.zeros((240, 320, 3), np.uint8)
+        for y0, x0, d, c in layers:
+            sl = (slice(y0, y0 + 120), slice(x0, x0 + 160))
+            closer = d < depth[sl]
+            depth[sl][closer] = d[closer]
+            rgb[sl][closer] = c[closer]
+        best = min(best, time.perf_counter() - t)
+    return best * 1000
+
+
+def main() -> None:
+    import torch
+
+    from hms.config import load_profile
+    from hms.paths import profile_dir
+    from hms.search.env import HouseData, SearchEnv
+    from hms.search.evaluate import _resources, _test_rows, ensure_text_vectors, plan_pairs
+    from hms.search.policies import EpisodePolicies
+    from hms.search.procedure import run_search
+    from hms.io import read_json
+    from hms.scene_graph import House
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--profile", default="quick")
+    ap.add_argument("--houses", type=int, default=20)
+    ap.add_argument("--rows", default="")
+    ap.add_argument("--columns", default="")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    profile = load_profile(args.profile)
+    plan = plan_pairs(profile)
+    rows = args.rows.split(",") if args.rows else list(plan.rows)
+    cols = args.columns.split(",") if args.columns else list(plan.columns)
+    ensure_text_vectors(profile, plan.encoders(profile))
+    res = _resources(profile.source, tuple(plan.models()), tuple(plan.encoders(profile)), ())
+    root = profile_dir(profile.name) / "dataset"
+    houses = []
+    for r in _test_rows(profile)[: args.houses]:
+        data = HouseData(House.from_dict(read_json(root / "test" / r["file"])), root, profile.detector.min_visible,
+                         profile.detector.occluder_min_fraction)
+        for k in data.shelves:
+            data.shelf_data(k)
+        houses.append(data)
+    ref0 = reference()
+    cfg = profile.search
+    for ri, row in enumerate(rows):
+        for ci, col in enumerate(cols):
+            t0 = time.perf_counter()
+            actions = 0
+            for data in houses:
+                env = SearchEnv(data, profile.render.crop_size, profile.render.crop_scale)
+                pol = EpisodePolicies(row, col, env, res, np.random.default_rng([cfg.seed, data.house.index, ri, ci]))
+                actions += run_search(env, pol, cfg.initial_threshold, cfg.max_actions).n_actions
+            dt = time.perf_counter() - t0
+            print(json.dumps({"pair": f"{row} x {col}", "episodes": len(houses), "episodes_per_s": round(len(houses) / dt, 1),
+                              "mean_actions": round(actions / len(houses), 1),
+                              "ms_per_action": round(1000 * dt / max(1, actions), 3)}), flush=True)
+    print(json.dumps({"reference_ms": {"start": round(ref0, 3), "end": round(reference(), 3)}}))
+
+
+if __name__ == "__main__":
+    main()

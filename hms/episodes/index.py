@@ -1,0 +1,79 @@
+"""The episode index: one row per search episode of a profile, with its log files.
+
+``runs/<profile>/search/episodes.parquet`` (pandas, pyarrow): ``episode`` (``<house>__<row>__
+<column>``, what ``hms replay`` takes), ``house``, ``target``, ``description``, ``row``,
+``column``, ``actions``, ``found``, ``passes``, ``bound_hit``, ``logged`` (whether its logs were
+written: ``search.log_pairs`` may limit them), ``mcap`` and ``rrd`` (paths relative to
+``runs/<profile>/``, empty when not logged) and their sizes in bytes.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from hms.config import Profile
+from hms.paths import profile_dir
+
+COLUMNS = ["episode", "house", "target", "description", "row", "column", "actions", "found", "passes", "bound_hit",
+           "logged", "mcap", "rrd", "mcap_bytes", "rrd_bytes"]
+
+
+def episodes_dir(profile: Profile) -> Path:
+    """Where the logs go: ``runs/<profile>/search/episodes/<house>/<row>__<column>.{mcap,rrd}``
+    (inside the search stage's folder: its shards' records list them, and a pair no longer
+    logged has its files pruned)."""
+    return profile_dir(profile.name) / "search" / "episodes"
+
+
+def index_path(profile: Profile) -> Path:
+    return profile_dir(profile.name) / "search" / "episodes.parquet"
+
+
+def log_paths(profile: Profile, house: str, row: str, column: str) -> tuple[Path, Path]:
+    """Where an episode's MCAP and RRD files go."""
+    d = episodes_dir(profile) / house
+    return d / f"{row}__{column}.mcap", d / f"{row}__{column}.rrd"
+
+
+def build_index(profile: Profile, episodes) -> "pd.DataFrame":  # noqa: F821
+    """The index of ``episodes`` (the evaluation's DataFrame, one row per episode)."""
+    import pandas as pd
+
+    root = profile_dir(profile.name)
+    rows = []
+    for e in episodes.to_dict("records"):
+        mcap, rrd = log_paths(profile, e["house"], e["row"], e["column"])
+        logged = bool(e.get("logged", False)) and mcap.exists() and rrd.exists()
+        rows.append({
+            "episode": f"{e['house']}__{e['row']}__{e['column']}", "house": e["house"], "target": e["target"],
+            "description": e["description"], "row": e["row"], "column": e["column"], "actions": int(e["actions"]),
+            "found": bool(e["found"]), "passes": int(e["passes"]), "bound_hit": bool(e["bound_hit"]), "logged": logged,
+            "mcap": mcap.relative_to(root).as_posix() if logged else "",
+            "rrd": rrd.relative_to(root).as_posix() if logged else "",
+            "mcap_bytes": mcap.stat().st_size if logged else 0, "rrd_bytes": rrd.stat().st_size if logged else 0,
+        })
+    return pd.DataFrame(rows, columns=COLUMNS)
+
+
+def write_index(profile: Profile, df) -> Path:
+    import io
+
+    from hms.io import atomic_write_bytes
+
+    buf = io.BytesIO()
+    df.to_parquet(buf, index=False)
+    atomic_write_bytes(index_path(profile), buf.getvalue())
+    return index_path(profile)
+
+
+def read_index(profile: Profile):
+    import pandas as pd
+
+    path = index_path(profile)
+    if not path.exists():
+        raise FileNotFoundError(f"{path} is missing: materialise search_episodes first "
+                                f"(hms run --profile {profile.name} --select '*search_episodes')")
+    try:
+        return pd.read_parquet(path)
+    except Exception as e:  # a truncated or foreign file
+        raise ValueError(f"{path} is corrupt ({type(e).__name__}); rerun search_episodes to rewrite it") from None

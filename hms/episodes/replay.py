@@ -1,0 +1,70 @@
+"""Opening a logged episode in the Rerun viewer.
+
+An episode is named by its id (``test_00003__hms__hms``, the index's ``episode`` column) or by
+the path of its ``.rrd``; either must resolve to a file inside the runs directory (``runs/`` or
+``HMS_RUNS``): a path elsewhere, through ``..`` or a symbolic link, is refused. The viewer is the
+``rerun`` executable of the installed ``rerun-sdk``, so its version is the SDK's.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+from pathlib import Path
+
+from hms.config import ConfigError, Profile
+from hms.paths import profile_dir, runs_dir
+
+
+def resolve_recording(profile: Profile, episode: str) -> Path:
+    """The ``.rrd`` of ``episode`` (an id or a path), refused unless inside the runs directory."""
+    from hms.episodes.index import read_index
+
+    root = runs_dir().resolve()
+    if episode.endswith(".rrd") or os.sep in episode or "/" in episode:
+        path = Path(episode)
+        path = (path if path.is_absolute() else Path.cwd() / path).resolve()
+        if not path.is_relative_to(root):
+            raise ConfigError(f"{episode}: not inside the runs directory {root}; replay only opens episode logs "
+                              "the pipeline wrote (name the episode by its id, see `hms episodes`)")
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} does not exist (see `hms episodes --profile {profile.name}`)")
+        return path
+    df = read_index(profile)
+    hit = df[df["episode"] == episode]
+    if hit.empty:
+        raise ConfigError(f"episode {episode!r}: not in {profile.name}'s index (ids are <house>__<row>__<column>; "
+                          f"`hms episodes --profile {profile.name}` lists them)")
+    row = hit.iloc[0]
+    if not row["logged"]:
+        raise ConfigError(f"episode {episode!r} was not logged: search.log_pairs limits the logs to "
+                          f"{', '.join(profile.search.log_pairs or []) or 'none'}; add its pair and rerun search_episodes")
+    path = (profile_dir(profile.name) / row["rrd"]).resolve()
+    if not path.is_relative_to(root) or not path.is_file():
+        raise FileNotFoundError(f"{path}: the episode's recording is missing; rerun search_episodes to rewrite it")
+    return path
+
+
+def rerun_executable() -> str:
+    """The ``rerun`` CLI installed with the SDK (beside this Python), else the one on PATH."""
+    beside = Path(sys.executable).with_name("rerun")
+    if beside.exists():
+        return str(beside)
+    found = shutil.which("rerun")
+    if not found:
+        raise ConfigError("the rerun viewer is not installed: run `pip install rerun-sdk` (make setup installs it)")
+    return found
+
+
+def viewer_command(path: Path, web: bool, web_port: int = 9090, grpc_port: int = 9876) -> list[str]:
+    """The command that opens ``path``: the native viewer, or the web viewer served on 127.0.0.1."""
+    exe = rerun_executable()
+    if web:
+        return [exe, "--serve-web", str(path), "--bind", "127.0.0.1", "--web-viewer-port", str(web_port),
+                "--port", str(grpc_port)]
+    return [exe, str(path)]
+
+
+def web_url(web_port: int, grpc_port: int) -> str:
+    return f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy"

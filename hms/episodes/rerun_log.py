@@ -1,0 +1,121 @@
+"""A :class:`~hms.episodes.timeline.Timeline` as a Rerun recording (``.rrd``), with a blueprint:
+the scene graph (graph view, nodes coloured by score, visited ones larger, the agent's place
+marked), the shelf as the agent sees it with its detections (boxes coloured by object score),
+the scores over the episode (time series of rooms, containers and the visible objects) and
+the actions as a text log. Timeline ``action``: step ``k`` is the state after the k-th action.
+
+Rerun gives every chunk a time-based random id, so two writes of the same episode differ in
+those ids (and only there): the MCAP file is the byte-reproducible record.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from hms.episodes.timeline import Timeline
+
+os.environ.setdefault("RERUN_ANALYTICS", "0")  # nothing leaves the machine
+
+
+def _rgb255(score: float | None) -> tuple[int, int, int]:
+    from hms.search.figures import score_colour
+
+    return (150, 150, 150) if score is None else score_colour(score)
+
+
+def write_rrd(tl: Timeline, path: Path) -> Path:
+    """Write ``tl`` to ``path`` (a temporary name in the same folder, then a rename)."""
+    import tempfile
+
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        rec = rr.RecordingStream("hms_episode", recording_id=tl.episode_id, send_properties=False)
+        rec.set_log_time_enabled(False)
+        rec.set_log_tick_enabled(False)
+        blueprint = rrb.Blueprint(
+            rrb.Horizontal(
+                rrb.GraphView(origin="graph", name="scene graph"),
+                rrb.Vertical(
+                    rrb.Spatial2DView(origin="shelf", name="shelf (agent's view)"),
+                    rrb.TimeSeriesView(origin="scores", name="scores"),
+                    rrb.TextLogView(origin="actions", name="actions"),
+                    row_shares=[3, 2, 2],
+                ),
+                column_shares=[2, 3],
+            ),
+            collapse_panels=True,
+        )
+        rec.save(tmp, default_blueprint=blueprint)
+        rec.log("episode", rr.TextDocument(
+            f"# {tl.episode_id}\n\nFind **{tl.description}** ({tl.target}) in {tl.house}.\n\n"
+            f"Container policy `{tl.row}`, object policy `{tl.column}`: {tl.actions} actions, "
+            f"{'found' if tl.found else 'not found'}.", media_type="text/markdown"), static=True)
+        keys = ["house"] + [k for k, _, _, _ in tl.places]
+        labels = {"house": tl.house, **{k: f"{lab} ({k.rsplit('/', 1)[-1]})" for k, lab, _, _ in tl.places}}
+        edges = [("house", k) for k, _, lvl, p in tl.places if p is None] + \
+                [(p, k) for k, _, _, p in tl.places if p is not None]
+        rec.log("graph", rr.GraphEdges(edges=edges, graph_type="directed"), static=True)
+        level = {k: lvl for k, _, lvl, _ in tl.places}
+        W, H = tl.image_size
+        series: dict[str, tuple[list[int], list[float]]] = {}  # entity -> (steps, scores), sent as columns
+        last_graph = None
+        for st in tl.steps:
+            rec.set_time("action", sequence=st.index)
+            a = st.action
+            at = {k for k in (st.room, st.container, st.shelf) if k}
+            visited = set(st.visited)
+            colors = [(60, 60, 60)] + [(255, 255, 255) if k in at else _rgb255(st.place_scores.get(k)) for k in keys[1:]]
+            radii = [12.0] + [10.0 if k in at else (7.0 if k in visited else 4.0) for k in keys[1:]]
+            if (colors, radii) != last_graph:  # removals leave the graph as it was
+                rec.log("graph", rr.GraphNodes(node_ids=keys, labels=[labels[k] for k in keys], colors=colors,
+                                               radii=radii, show_labels=True))
+                last_graph = (colors, radii)
+            score = "" if a.score is None else f" (score {a.score:.3f})"
+            rec.log("actions", rr.TextLog(f"{st.index}: {a.kind} {a.node} [{a.label}]{score}"
+                                          + (" -> target found" if st.found else ""), level=rr.TextLogLevel.INFO))
+            for k, s in st.place_scores.items():
+                if level[k] < 2:  # rooms and containers (shelves score alike until looked at)
+                    e = f"scores/{'rooms' if level[k] == 0 else 'containers'}/{k.replace('/', '_')}"
+                    series.setdefault(e, ([], []))[0].append(st.index)
+                    series[e][1].append(s)
+            for oid, s in (st.object_scores or {}).items():
+                series.setdefault(f"scores/objects/{oid}", ([], []))[0].append(st.index)
+                series[f"scores/objects/{oid}"][1].append(s)
+            if st.image is not None:
+                rec.log("shelf/image", rr.EncodedImage(contents=st.image, media_type="image/jpeg"))
+            if st.detections is not None:
+                boxes, cols, labs = [], [], []
+                for d in st.detections:
+                    s = (st.object_scores or {}).get(d.id)
+                    boxes.append([(d.bbox[0] - d.bbox[2] / 2) * W, (d.bbox[1] - d.bbox[3] / 2) * H, d.bbox[2] * W,
+                                  d.bbox[3] * H])
+                    cols.append(_rgb255(s))
+                    labs.append(d.label + ("" if s is None else f" {s:.2f}"))
+                rec.log("shelf/detections", rr.Boxes2D(array=boxes, array_format=rr.Box2DFormat.XYWH, colors=cols,
+                                                       labels=labs) if boxes else rr.Clear(recursive=False))
+                ext = tl.target_extent.get(st.shelf or "")
+                if ext is not None and not st.found:
+                    rec.log("shelf/target", rr.Boxes2D(array=[[(ext[0] - ext[2] / 2) * W, (ext[1] - ext[3] / 2) * H,
+                                                               ext[2] * W, ext[3] * H]], array_format=rr.Box2DFormat.XYWH,
+                                                       colors=[(255, 0, 255)], labels=[f"target: {tl.description}"]))
+                else:
+                    rec.log("shelf/target", rr.Clear(recursive=False))
+        for entity, (steps, values) in sorted(series.items()):
+            rec.send_columns(entity, indexes=[rr.TimeColumn("action", sequence=steps)],
+                             columns=rr.Scalars.columns(scalars=values))
+        rec.flush()
+        rec.disconnect()
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path

@@ -1,0 +1,171 @@
+"""Episode logs on the ci run: MCAP and RRD read back by second readers, Table II recounted from
+the MCAP files alone, the index, and replay refusing paths outside runs/."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+
+@pytest.fixture(scope="module")
+def index(ci_run, ci_profile):
+    from hms.episodes.index import read_index
+
+    return read_index(ci_profile)
+
+
+def test_every_ci_episode_is_logged_and_indexed(index, ci_profile):
+    from hms.search.evaluate import load_episodes, plan_pairs
+
+    episodes = load_episodes(ci_profile)
+    assert len(index) == len(episodes) == len(plan_pairs(ci_profile).pairs) * episodes["house"].nunique()
+    assert index["logged"].all()  # ci logs every pair (search.log_pairs unset)
+    assert (index["mcap_bytes"] > 0).all() and (index["rrd_bytes"] > 0).all()
+    assert index["episode"].is_unique
+
+
+def test_table2_recounted_from_the_mcap_files_alone(index, ci_profile, runs_dir):
+    """Each pair's mean actions in Table II equals the mean count of /hms/action records in its
+    episodes' MCAP files, read with the mcap package (not the SDK that wrote them)."""
+    import pandas as pd
+
+    from hms.episodes.mcap_log import read_actions
+
+    counted = []
+    for r in index.to_dict("records"):
+        actions = read_actions(runs_dir / "ci" / r["mcap"])
+        assert [a["step"] for a in actions] == list(range(1, len(actions) + 1))
+        assert actions[-1]["found"] == r["found"]
+        counted.append({"row": r["row"], "column": r["column"], "actions": len(actions)})
+    means = pd.DataFrame(counted).groupby(["row", "column"])["actions"].mean()
+    table = pd.read_csv(runs_dir / "ci" / "tables" / "table2.csv").set_index(["row", "column"])["mean_actions"]
+    assert len(table) == len(means)
+    for key, value in means.items():
+        assert table[key] == pytest.approx(value), key
+
+
+def test_mcap_uses_foxglove_schemas_and_named_json_schemas(index, runs_dir):
+    from mcap.reader import make_reader
+
+    r = index[(index["row"] == "hms") & (index["column"] == "hms")].iloc[0]
+    with open(runs_dir / "ci" / r["mcap"], "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        by_topic = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
+        assert by_topic["/shelf/image"].name == "foxglove.CompressedImage"
+        assert by_topic["/shelf/detections"].name == "foxglove.ImageAnnotations"
+        assert by_topic["/log"].name == "foxglove.Log"
+        for topic, name in (("/hms/action", "hms.Action"), ("/hms/scores", "hms.NodeScores"),
+                            ("/hms/graph", "hms.SceneGraph"), ("/hms/episode", "hms.Episode")):
+            assert by_topic[topic].name == name and by_topic[topic].encoding == "jsonschema"
+        assert all(c.compression == "zstd" for c in summary.chunk_indexes)
+        scores = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/hms/scores"])]
+    assert len(scores) == r["actions"]
+    assert all(set(s["places"]) and all(0.0 <= v <= 1.0 for v in s["places"].values()) for s in scores)
+    from hms.episodes.mcap_log import read_actions
+
+    counts = summary.statistics.channel_message_counts
+    image_channel = next(c.id for c in summary.channels.values() if c.topic == "/shelf/image")
+    shows = sum(1 for a in read_actions(runs_dir / "ci" / r["mcap"]) if a["kind"] in ("look_shelf", "remove_object"))
+    assert counts[image_channel] == shows  # every look and removal shows the shelf, nothing else does
+
+
+def test_mcap_bytes_are_reproducible(index, ci_profile, runs_dir, tmp_path):
+    """The same episode written twice gives the same MCAP bytes (a synthetic clock)."""
+    from hms.episodes.mcap_log import write_mcap
+    from hms.episodes.timeline import EpisodeRecorder
+    from hms.search.env import HouseData, SearchEnv
+    from hms.search.evaluate import _resources, plan_pairs
+    from hms.search.policies import EpisodePolicies
+    from hms.search.procedure import run_search
+    from hms.learning.data import load_split
+    import numpy as np
+
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as an evaluation shard runs
+    plan = plan_pairs(ci_profile)
+    res = _resources(ci_profile.source, tuple(plan.models()), tuple(plan.encoders(ci_profile)), ())
+    house = load_split(runs_dir / "ci" / "dataset", "test")[0]
+    data = HouseData(house, runs_dir / "ci" / "dataset")
+    ri, ci = plan.rows.index("hms"), plan.columns.index("hms")
+    env = SearchEnv(data)
+    pol = EpisodePolicies("hms", "hms", env, res, np.random.default_rng([ci_profile.search.seed, house.index, ri, ci]))
+    rec = EpisodeRecorder(data, pol, ci_profile.search.log_jpeg_quality)
+    env.listeners.append(rec.on_action)
+    run_search(env, pol, ci_profile.search.initial_threshold, ci_profile.search.max_actions,
+               lambda e, s, d, sc: rec.on_view(e, s, d, sc))
+    torch.set_num_threads(threads)
+    write_mcap(rec.timeline, tmp_path / "again.mcap")
+    stored = runs_dir / "ci" / index[index["episode"] == f"{house.id}__hms__hms"].iloc[0]["mcap"]
+    assert (tmp_path / "again.mcap").read_bytes() == stored.read_bytes()
+
+
+def test_rrd_files_verify_and_read_back(index, runs_dir):
+    import rerun.chunk as rc
+
+    from hms.episodes.replay import rerun_executable
+
+    r = index[(index["row"] == "hms") & (index["column"] == "hms")].iloc[0]
+    path = runs_dir / "ci" / r["rrd"]
+    proc = subprocess.run([rerun_executable(), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    reader = rc.RrdReader(str(path))
+    assert [s.recording_id for s in reader.recordings()] == [r["episode"]]
+    assert reader.blueprints(), "no blueprint stored"
+    chunks = list(reader.stream())
+    entities = {str(c.entity_path) for c in chunks}
+    assert {"/graph", "/shelf/image", "/shelf/detections", "/actions"} <= entities
+    assert any(e.startswith("/scores/") for e in entities)
+    assert sum(c.num_rows for c in chunks if str(c.entity_path) == "/actions") == r["actions"]
+
+
+def test_replay_resolves_ids_and_refuses_paths_outside_runs(index, ci_profile, runs_dir, tmp_path):
+    from hms.config import ConfigError
+    from hms.episodes.replay import resolve_recording
+
+    r = index.iloc[0]
+    assert resolve_recording(ci_profile, r["episode"]) == (runs_dir / "ci" / r["rrd"]).resolve()
+    outside = tmp_path / "elsewhere.rrd"
+    shutil.copy(runs_dir / "ci" / r["rrd"], outside)
+    for bad in (str(outside), str(runs_dir / "ci" / ".." / ".." / outside.name), "../" * 12 + "etc/passwd.rrd"):
+        with pytest.raises(ConfigError, match="not inside the runs directory"):
+            resolve_recording(ci_profile, bad)
+    link = runs_dir / "ci" / "search" / "link.rrd"
+    link.symlink_to(outside)
+    try:
+        with pytest.raises(ConfigError, match="not inside the runs directory"):
+            resolve_recording(ci_profile, str(link))
+    finally:
+        link.unlink()
+    with pytest.raises(ConfigError, match="not in ci's index"):
+        resolve_recording(ci_profile, "test_99999__hms__hms")
+
+
+def test_replay_cli_refuses_outside_path_with_one_line(index, runs_dir, tmp_path):
+    import os
+
+    outside = tmp_path / "x.rrd"
+    outside.write_bytes(b"RRF2")
+    env = dict(os.environ, HMS_RUNS=str(runs_dir))
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "replay", "--profile", "ci", "--web", str(outside)],
+                          capture_output=True, text=True, timeout=60, env=env)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert "not inside the runs directory" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_episodes_cli_lists_pairs(index, runs_dir, capsys, monkeypatch):
+    from pipeline.cli import main
+
+    monkeypatch.setenv("HMS_RUNS", str(runs_dir))
+    assert main(["episodes", "--profile", "ci", "--pair", "hms x hms"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 1 + int(((index["row"] == "hms") & (index["column"] == "hms")).sum())
+    assert all("__hms__hms" in line for line in out[1:])
+    assert main(["episodes", "--profile", "ci", "--pair", "nope x nope"]) == 2
