@@ -5,8 +5,11 @@
 
 On the profile's test houses (its dataset and trained models must exist: ``hms run`` first),
 every pair runs its episodes in this process on one thread, each house's layers loaded before
-the clock starts (as an evaluation shard keeps them for all its pairs). Prints one JSON line per
-pair (episodes/s, mean actions, ms per action) and the reference at the start and the end: a
+the clock starts (as an evaluation shard keeps them for all its pairs), once without and once
+with the episode logs (recorder, MCAP and RRD written). Prints one JSON line per pair
+(episodes/s without and with logs, mean actions, ms per action, log sizes), the share of the
+whole evaluation's time that logging the profile's ``search.log_pairs`` adds, and the
+reference at the start and the end: a
 fixed numpy z-buffer composite of 8 random 120x160 layers into a 240x320 image, best of 30. This
 VM's speed varies ~2x between days; a reference that moved means the machine was busy.
 """
@@ -44,8 +47,14 @@ def main() -> None:
 
     from hms.config import load_profile
     from hms.paths import profile_dir
+    import tempfile
+    from pathlib import Path
+
+    from hms.episodes.mcap_log import write_mcap
+    from hms.episodes.rerun_log import write_rrd
+    from hms.episodes.timeline import EpisodeRecorder
     from hms.search.env import HouseData, SearchEnv
-    from hms.search.evaluate import _resources, _test_rows, ensure_text_vectors, plan_pairs
+    from hms.search.evaluate import ALWAYS_LOGGED, _resources, _test_rows, ensure_text_vectors, plan_pairs
     from hms.search.policies import EpisodePolicies
     from hms.search.procedure import run_search
     from hms.io import read_json
@@ -74,18 +83,43 @@ def main() -> None:
         houses.append(data)
     ref0 = reference()
     cfg = profile.search
+    logged_pairs = set(cfg.log_pairs or []) | set(ALWAYS_LOGGED) if cfg.log_pairs is not None else None
+    out = tempfile.mkdtemp(prefix="hms_search_bench_")
+    totals = {"search_s": 0.0, "profile_logging_s": 0.0}
     for ri, row in enumerate(rows):
         for ci, col in enumerate(cols):
-            t0 = time.perf_counter()
-            actions = 0
-            for data in houses:
-                env = SearchEnv(data, profile.render.crop_size, profile.render.crop_scale)
-                pol = EpisodePolicies(row, col, env, res, np.random.default_rng([cfg.seed, data.house.index, ri, ci]))
-                actions += run_search(env, pol, cfg.initial_threshold, cfg.max_actions).n_actions
-            dt = time.perf_counter() - t0
-            print(json.dumps({"pair": f"{row} x {col}", "episodes": len(houses), "episodes_per_s": round(len(houses) / dt, 1),
-                              "mean_actions": round(actions / len(houses), 1),
-                              "ms_per_action": round(1000 * dt / max(1, actions), 3)}), flush=True)
+            timing = {}
+            for log in (False, True):
+                t0 = time.perf_counter()
+                actions = mcap_bytes = rrd_bytes = 0
+                for data in houses:
+                    env = SearchEnv(data, profile.render.crop_size, profile.render.crop_scale)
+                    pol = EpisodePolicies(row, col, env, res, np.random.default_rng([cfg.seed, data.house.index, ri, ci]))
+                    rec = None
+                    if log:
+                        rec = EpisodeRecorder(data, pol, cfg.log_jpeg_quality)
+                        env.listeners.append(rec.on_action)
+                    actions += run_search(env, pol, cfg.initial_threshold, cfg.max_actions,
+                                          rec.on_view if rec else None).n_actions
+                    if rec:
+                        m, r = Path(out) / "e.mcap", Path(out) / "e.rrd"
+                        write_mcap(rec.timeline, m)
+                        write_rrd(rec.timeline, r)
+                        mcap_bytes += m.stat().st_size
+                        rrd_bytes += r.stat().st_size
+                timing[log] = time.perf_counter() - t0
+            n = len(houses)
+            totals["search_s"] += timing[False]
+            if logged_pairs is None or f"{row} x {col}" in logged_pairs:
+                totals["profile_logging_s"] += timing[True] - timing[False]
+            print(json.dumps({"pair": f"{row} x {col}", "episodes": n, "episodes_per_s": round(n / timing[False], 1),
+                              "episodes_per_s_logged": round(n / timing[True], 1),
+                              "mean_actions": round(actions / n, 1),
+                              "ms_per_action": round(1000 * timing[False] / max(1, actions), 3),
+                              "mcap_kb_per_episode": round(mcap_bytes / n / 1024, 1),
+                              "rrd_kb_per_episode": round(rrd_bytes / n / 1024, 1)}), flush=True)
+    totals["logging_share_of_evaluation"] = round(totals["profile_logging_s"] / totals["search_s"], 3)
+    print(json.dumps({k: round(v, 3) for k, v in totals.items()}))
     print(json.dumps({"reference_ms": {"start": round(ref0, 3), "end": round(reference(), 3)}}))
 
 

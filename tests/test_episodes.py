@@ -169,3 +169,23 @@ def test_episodes_cli_lists_pairs(index, runs_dir, capsys, monkeypatch):
     assert len(out) == 1 + int(((index["row"] == "hms") & (index["column"] == "hms")).sum())
     assert all("__hms__hms" in line for line in out[1:])
     assert main(["episodes", "--profile", "ci", "--pair", "nope x nope"]) == 2
+
+
+def test_a_truncated_episode_file_is_named_and_its_shard_regenerated(ci_run, ci_profile, runs_dir, tmp_path,
+                                                                    monkeypatch):
+    from tests.conftest import copy_tree
+
+    from hms.search.evaluate import run_evaluation, search_shards
+    from hms.shards import verify_shards
+
+    runs = tmp_path / "runs"
+    copy_tree(runs_dir / "ci", runs / "ci")
+    monkeypatch.setenv("HMS_RUNS", str(runs))
+    victim = sorted((runs / "ci" / "search" / "episodes").rglob("*.mcap"))[0]
+    whole = victim.read_bytes()
+    victim.write_bytes(whole[: len(whole) // 2])
+    problems, _ = verify_shards(search_shards(ci_profile), "rerun")
+    assert len(problems) == 1 and str(victim) in problems[0] and "corrupt" in problems[0]
+    result = run_evaluation(ci_profile)
+    assert result.ran == ["search/test/00000"]
+    assert victim.read_bytes() == whole and not verify_shards(search_shards(ci_profile), "rerun")[0]

@@ -10,5 +10,5 @@ generation:
   test_graphs: 20
   graphs_per_shard: 5
 search:
-  # episode logs (MCAP + Rerun) of these pairs; the HMS and oracle pairs are always logged
-  log_pairs: [hms x hms, oracle x oracle, most_likely x hms, word_vector x hms, random x hms]
+  # episode logs (MCAP + Rerun) of these pairs (the HMS and oracle pairs are always logged)
+  log_pairs: [hms x hms, oracle x oracle, most_likely x hms, word_vector x hms]

@@ -5,7 +5,8 @@ to the environment's actions and to the procedure's decisions), so the logs show
 the counted episode did. Step ``k`` is the state after the ``k``-th action:
 
 - the action (kind, node, label, the policy's score of the node when it was chosen);
-- ``place_scores``: the container policy's score of every room, container and shelf, now;
+- ``place_scores``: the container policy's score of every room, container and shelf as it
+  last computed them (a model's scores of the graph observed when it last ranked a level);
 - where the agent is (room, container, shelf) and the nodes visited so far (the path);
 - at a shelf: the detector's output after the action (ids, labels, boxes) and the object
   policy's scores of those detections at its next decision (none when the episode ended or
@@ -105,7 +106,7 @@ class EpisodeRecorder:
         if action.kind != "remove_object" and action.node not in self._visited:
             self._visited.append(action.node)
         step = Step(action.step, action, env.room, env.container, env.shelf, list(self._visited),
-                    {k: float(self.policies.place_score(k)) for k in self.data.keys}, found=env.found)
+                    self.policies.known_place_scores(), found=env.found)
         if env.shelf is not None and action.kind in ("look_shelf", "remove_object"):
             dets = env.detections(env.shelf) or []
             step.detections = [Detection(d.id, env.object_label(d.id), tuple(d.bbox)) for d in dets]

@@ -161,6 +161,14 @@ class EpisodePolicies:
             return self._fixed[key]
         return self._scores(self.row).place[key]
 
+    def known_place_scores(self) -> dict[str, float]:
+        """The place scores as the policy last computed them (nothing recomputed: what the logs
+        show, without costing the search a forward pass per action)."""
+        if self._fixed:
+            return dict(self._fixed)
+        m = self._models.get(self.row)
+        return dict(m.place) if m is not None else {}
+
     def object_scores(self, shelf: str, detections: list[ObjectDetection]) -> list[float]:
         """Scores of ``detections`` (the visible objects of ``shelf``, in the detector's order)."""
         c = self.column

@@ -1,6 +1,6 @@
 """Stage ``search``: every container x object policy pair searched on every test scene graph, then Table II."""
 
-from dagster import AssetExecutionContext, MaterializeResult, MetadataValue, asset
+from dagster import AssetCheckResult, AssetCheckSeverity, AssetExecutionContext, MaterializeResult, MetadataValue, asset, asset_check
 
 from hms.search.evaluate import search_dir
 from hms.search.stage import build_profile_table2, evaluate_search
@@ -59,3 +59,19 @@ def table2(context: AssetExecutionContext, hms: HMSProfile) -> MaterializeResult
         "figure4": _png_markdown(paths["figure4"], "Figure 4: share of searches that found the target within x actions"),
         "path": MetadataValue.path(str(paths["md"])),
     })
+
+
+@asset_check(asset="search_episodes", name="files_intact", description="Every file of the search stage (episode "
+             "shards, episode logs, Figure 5 examples) exists with the sha256 its shard's record lists; a missing or "
+             "corrupt file is named, and a plain rerun regenerates exactly its shard.")
+def search_files_intact(hms: HMSProfile) -> AssetCheckResult:
+    from hms.search.evaluate import search_shards
+    from hms.shards import verify_shards
+
+    profile = hms.load()
+    problems, summary = verify_shards(search_shards(profile), f"rerun search_episodes (hms run --profile {profile.name} "
+                                                               "--select search_episodes) to regenerate its shard")
+    return AssetCheckResult(passed=not problems, severity=AssetCheckSeverity.ERROR, metadata={
+        "problems": len(problems),
+        "first_problems": MetadataValue.md("\n".join(f"- {p}" for p in problems[:20]) or "none"),
+        "summary": MetadataValue.json(summary)})
