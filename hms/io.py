@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 
@@ -34,6 +35,32 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 
 def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode())
+
+
+@contextmanager
+def atomic_path(path: Path):
+    """For writers that take a file name (torch.save, the MCAP and Rerun SDKs): yields a temporary
+    name in ``path``'s folder, renamed to ``path`` when the block ends, removed if it raises."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        yield tmp
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_table_files(folder: Path, stem: str, csv: str, markdown: str, latex: str) -> dict[str, Path]:
+    """A table as ``<stem>.csv``, ``.md`` and ``.tex`` in ``folder`` (each written atomically)."""
+    paths = {"csv": folder / f"{stem}.csv", "md": folder / f"{stem}.md", "tex": folder / f"{stem}.tex"}
+    for kind, text in (("csv", csv), ("md", markdown), ("tex", latex)):
+        atomic_write_text(paths[kind], text)
+    return paths
 
 
 def read_json(path: Path):

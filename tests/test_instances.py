@@ -6,26 +6,13 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from pathlib import Path
 
-from hms.paths import repo_root
-
-
-def _snapshot(root: Path) -> dict[str, tuple[int, int]]:
-    """Every file of the repository's Dagster instances (the shared one and each profile's)."""
-    out = {}
-    for d in [root / "runs" / "dagster", *sorted((root / "runs").glob("*/dagster"))]:
-        if d.is_dir():
-            for f in d.rglob("*"):
-                if f.is_file():
-                    st = f.stat()
-                    out[str(f)] = (st.st_size, st.st_mtime_ns)
-    return out
+from tests.conftest import _user_instances
 
 
 def test_a_run_goes_to_its_profiles_instance_and_nowhere_else(tmp_path):
     runs = tmp_path / "runs"
-    before = _snapshot(repo_root())
+    before = _user_instances()
     env = {k: v for k, v in os.environ.items() if k not in ("HMS_DAGSTER_HOME", "DAGSTER_HOME")}
     env["HMS_RUNS"] = str(runs)
     quick_home = runs / "quick" / "dagster"
@@ -37,7 +24,7 @@ def test_a_run_goes_to_its_profiles_instance_and_nowhere_else(tmp_path):
     assert (home / "dagster.yaml").exists() and (home / "storage" / "history" / "runs.db").exists(), sorted(home.rglob("*"))
     assert str(home) in (home / "dagster.yaml").read_text()
     assert not any(quick_home.iterdir())  # the quick instance saw nothing of the ci run
-    assert _snapshot(repo_root()) == before  # the user's instances are untouched
+    assert _user_instances() == before  # the user's instances are untouched
 
     from dagster import DagsterInstance
 

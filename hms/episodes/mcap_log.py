@@ -22,6 +22,7 @@ import json
 from pathlib import Path
 
 from hms.episodes.timeline import Timeline
+from hms.io import atomic_path
 
 SCHEMAS = {
     "hms.Episode": {"type": "object", "properties": {
@@ -53,9 +54,6 @@ def score_rgb(score: float | None) -> tuple[float, float, float]:
 
 def write_mcap(tl: Timeline, path: Path) -> Path:
     """Write ``tl`` to ``path`` (atomically: a temporary name in the same folder, then a rename)."""
-    import os
-    import tempfile
-
     import foxglove
     from foxglove.channels import CompressedImageChannel, ImageAnnotationsChannel, LogChannel
     from foxglove.messages import (
@@ -72,10 +70,7 @@ def write_mcap(tl: Timeline, path: Path) -> Path:
     )
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         ctx = foxglove.Context()
         with foxglove.open_mcap(tmp, allow_overwrite=True, context=ctx):
             def json_channel(topic: str, name: str):
@@ -136,12 +131,6 @@ def write_mcap(tl: Timeline, path: Path) -> Path:
                                                     text=f"target: {tl.description}",
                                                     text_color=Color(r=1.0, g=0.0, b=1.0, a=1.0)))
                     annotations.log(ImageAnnotations(points=points, texts=texts), log_time=t)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
 
 

@@ -14,6 +14,7 @@ import os
 from pathlib import Path
 
 from hms.episodes.timeline import Timeline
+from hms.io import atomic_path
 
 os.environ.setdefault("RERUN_ANALYTICS", "0")  # nothing leaves the machine
 
@@ -26,16 +27,11 @@ def _rgb255(score: float | None) -> tuple[int, int, int]:
 
 def write_rrd(tl: Timeline, path: Path) -> Path:
     """Write ``tl`` to ``path`` (a temporary name in the same folder, then a rename)."""
-    import tempfile
-
     import rerun as rr
     import rerun.blueprint as rrb
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         rec = rr.RecordingStream("hms_episode", recording_id=tl.episode_id, send_properties=False)
         rec.set_log_time_enabled(False)
         rec.set_log_tick_enabled(False)
@@ -112,10 +108,4 @@ def write_rrd(tl: Timeline, path: Path) -> Path:
                              columns=rr.Scalars.columns(scalars=values))
         rec.flush()
         rec.disconnect()
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path

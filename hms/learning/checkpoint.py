@@ -9,12 +9,12 @@ config is refused with a :class:`CheckpointError` naming the file and what diffe
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+
+from hms.io import atomic_path
 
 from hms.learning.config import ModelConfig
 from hms.learning.data import DatasetInfo
@@ -48,16 +48,8 @@ def save_checkpoint(path: Path, model: HMSModel, data: DatasetInfo, train_config
         "data_fingerprint": data.fingerprint,
         "train_config": dict(train_config or {}),
     }
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         torch.save(payload, tmp)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
 
 

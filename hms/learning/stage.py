@@ -224,17 +224,14 @@ def table_markdown(df) -> str:
 
 def write_table1(profile: Profile, df) -> dict[str, Path]:
     """CSV, Markdown and LaTeX under ``runs/<profile>/tables/``."""
-    d = tables_dir(profile)
-    d.mkdir(parents=True, exist_ok=True)
-    paths = {"csv": d / "table1.csv", "md": d / "table1.md", "tex": d / "table1.tex"}
-    atomic_write_text(paths["csv"], df.to_csv(index=False))
-    atomic_write_text(paths["md"], f"# Table I ({profile.name})\n\n" + table_markdown(df) + "\n")
+    from hms.io import write_table_files
+
     tex = df[["row", "container", "paper_container", "object", "paper_object"]].to_latex(
         index=False, na_rep="--", float_format="%.1f", escape=True,
         caption=f"Table I on the {profile.name} profile: accuracy (\\%) on the test split, balanced pairs, threshold 0.5",
         label="tab:table1")
-    atomic_write_text(paths["tex"], tex)
-    return paths
+    return write_table_files(tables_dir(profile), "table1", df.to_csv(index=False),
+                             f"# Table I ({profile.name})\n\n" + table_markdown(df) + "\n", tex)
 
 
 def load_records(profile: Profile) -> list[ModelRecord]:

@@ -15,7 +15,6 @@ from pathlib import Path
 import numpy as np
 
 from hms.config import Profile
-from hms.io import atomic_write_text
 from hms.paths import profile_dir
 
 #: Table II's rows in the paper's results file (``assets/paper_results.yaml``), by our names
@@ -109,10 +108,8 @@ def tables_dir(profile: Profile) -> Path:
 
 def write_table2(profile: Profile, df) -> dict[str, Path]:
     """CSV (long form), Markdown and LaTeX under ``runs/<profile>/tables/``."""
-    d = tables_dir(profile)
-    d.mkdir(parents=True, exist_ok=True)
-    paths = {"csv": d / "table2.csv", "md": d / "table2.md", "tex": d / "table2.tex"}
-    atomic_write_text(paths["csv"], df.to_csv(index=False))
-    atomic_write_text(paths["md"], f"# Table II ({profile.name})\n\n" + table2_markdown(df) + "\n")
-    atomic_write_text(paths["tex"], table2_latex(df, profile.name))
-    return paths
+    from hms.io import write_table_files
+
+    return write_table_files(tables_dir(profile), "table2", df.to_csv(index=False),
+                             f"# Table II ({profile.name})\n\n" + table2_markdown(df) + "\n",
+                             table2_latex(df, profile.name))
