@@ -45,7 +45,17 @@ meshes: $(MESHES)
 quick: $(MESHES)
 	$(BIN)/hms run --profile quick
 
+# the browser tests (tests/test_browser.py) look at the UIs in Debian's headless chromium; without
+# it they skip, so a machine without apt (or without root) still runs the rest of the suite
 test: $(STAMP)
+	@if ! command -v chromium >/dev/null; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    (apt-get install -y -qq chromium || (apt-get update -qq && apt-get install -y -qq chromium)) >/dev/null 2>&1 \
+	      || echo "could not install chromium with apt-get: the browser tests will skip"; \
+	  else \
+	    echo "no chromium: the browser tests will skip (install it with 'sudo apt-get install chromium')"; \
+	  fi; \
+	fi
 	$(BIN)/python -m pytest -q
 
 dev: $(STAMP)
