@@ -11,7 +11,10 @@ uncommitted changes); each runs with its own code and assets (``PYTHONPATH``), o
 temporary ``HMS_RUNS`` directories and its own Dagster instance (never the repository's). The
 object import is not timed: each side gets its library built once before the timed rounds (the
 catalogue's descriptions differ between versions, so each builds its own; the import's work is
-the same). Rounds alternate old, new, old, new... so that the machine's drift affects both.
+the same; ``--library`` copies an existing library of this code's catalogue, e.g. ``runs/paper/objects``,
+for the new side instead of building it). Rounds alternate old, new, old, new... so that the
+machine's drift affects both. A timed run that had to import objects after all (its library not
+current) is flagged in the output.
 
 Prints a Markdown table: per stage the seconds of each side (the stages' own ``seconds``
 metadata), the wall time of the whole ``hms run`` and the ratio new / old.
@@ -62,7 +65,9 @@ def run(tree: Path, profile_path: Path, runs: Path, select: str | None = None) -
         if m:
             seconds[m.group(1)] = float(m.group(2))
     failed = [ln for ln in p.stderr.splitlines() if ln.startswith("check ") and "FAILED" in ln]
-    return wall, {"seconds": seconds, "failed_checks": failed}
+    imported = re.search(r"materialised object_library: .*?shards_run=([0-9]+)", p.stderr)
+    return wall, {"seconds": seconds, "failed_checks": failed,
+                  "library_shards_run": int(imported.group(1)) if imported else 0}
 
 
 def main() -> None:
@@ -72,6 +77,8 @@ def main() -> None:
     ap.add_argument("--train", type=int, default=200)
     ap.add_argument("--test", type=int, default=100)
     ap.add_argument("--rounds", type=int, default=1)
+    ap.add_argument("--library", type=Path, default=None,
+                    help="an object library of this code's catalogue to copy for the new side (not rebuilt)")
     args = ap.parse_args()
 
     work = Path(tempfile.mkdtemp(prefix="hms_cost_"))
@@ -91,6 +98,8 @@ def main() -> None:
         libs = {}
         for k, t in sides.items():  # build each side's object library once, untimed
             runs = work / k / "lib"
+            if k == "new" and args.library is not None:
+                shutil.copytree(args.library, runs / f"{args.profile}_sample" / "objects")
             run(t, profiles[k], runs, select="object_library")
             libs[k] = runs / f"{args.profile}_sample" / "objects"
         results = {k: [] for k in sides}
@@ -124,6 +133,8 @@ def main() -> None:
             for _, i in results[k]:
                 if i["failed_checks"]:
                     print(f"\n{k}: {'; '.join(i['failed_checks'])}")
+                if i["library_shards_run"]:
+                    print(f"\n{k}: the timed run imported {i['library_shards_run']} object shard(s): its time includes them")
     finally:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old_tree)], capture_output=True)
         shutil.rmtree(work, ignore_errors=True)

@@ -70,10 +70,50 @@ def _render_files(profile: Profile, houses: list[House]) -> list[Path]:
     return [root / s.render[k] for h in houses for _, s in h.shelves() if s.render for k in ("layers", "preview")]
 
 
-def _per_house(shard: Shard, fn, seconds_key: str, files=None) -> dict:
+#: shard stats under this prefix count what the priors tests need (see fidelity_counts)
+FIDELITY = "fidelity/"
+
+
+def fidelity_counts(houses: list[House], split: str) -> dict[str, int]:
+    """What a stage's fidelity metadata needs of a shard's houses, as numbers that sum over shards:
+    houses, shelves and objects, and per container prior its containers per room label
+    (``hms.verify.container_rooms``). ``fidelity_of_stats`` reads them back."""
+    from hms.verify import container_rooms
+
+    out = {f"{FIDELITY}{split}/houses": len(houses),
+           f"{FIDELITY}{split}/shelves": sum(1 for h in houses for _ in h.shelves()),
+           f"{FIDELITY}{split}/objects": sum(len(s.objects) for h in houses for _, s in h.shelves())}
+    for prior, rooms in container_rooms(houses).items():
+        for label, k in rooms.items():
+            out[f"{FIDELITY}{split}/rooms/{prior}/{label}"] = k
+    return out
+
+
+def fidelity_of_stats(profile: Profile, stats: dict) -> dict | None:
+    """Per split (houses, shelves, objects, container rooms) from a stage's summed shard stats
+    (``fidelity_counts``), or None when they do not cover every house (shards written before
+    these counts existed): then the houses must be read."""
+    out = {}
+    for split in SPLITS:
+        n = stats.get(f"{FIDELITY}{split}/houses")
+        if n != n_graphs(profile, split):
+            return None
+        out[split] = {"houses": int(n), "shelves": int(stats.get(f"{FIDELITY}{split}/shelves", 0)),
+                      "objects": int(stats.get(f"{FIDELITY}{split}/objects", 0)), "rooms": {}}
+    for key, k in stats.items():
+        parts = key.split("/")
+        if key.startswith(FIDELITY) and len(parts) > 2 and parts[2] == "rooms":
+            if len(parts) != 5 or parts[1] not in out:
+                return None  # a name with a slash in it: read the houses
+            out[parts[1]]["rooms"].setdefault(parts[3], Counter())[parts[4]] += int(k)
+    return out
+
+
+def _per_house(shard: Shard, fn, seconds_key: str, files=None, counts=None) -> dict:
     """The body of a house-by-house worker: read the upstream shard, run ``fn(house, library,
     profile)`` on every house (it edits the house and returns counts), write the shard.
-    ``files(profile, houses)``: the other files ``fn`` wrote (for the shard's record)."""
+    ``files(profile, houses)``: the other files ``fn`` wrote (for the shard's record);
+    ``counts(houses, split)``: more stats of the houses as written."""
     from hms.shards import FILES
 
     profile = _cached_profile(shard.profile_ref)
@@ -86,6 +126,8 @@ def _per_house(shard: Shard, fn, seconds_key: str, files=None) -> dict:
     stats[seconds_key] = time.perf_counter() - t0
     write_houses(shard.output, houses, _meta(shard, profile, shard_ranges(profile, shard.split)[shard.index]))
     out = dict(stats)
+    if counts is not None:
+        out.update(counts(houses, shard.split))
     if files is not None:
         out[FILES] = files(profile, houses)
     return out
@@ -129,7 +171,7 @@ def _layout_worker(shard: Shard) -> dict:
     stats = LayoutStats()
     houses = [sample_house(profile, priors, models, library, shard.split, i, stats) for i in houses_range]
     write_houses(shard.output, houses, _meta(shard, profile, houses_range))
-    return dict(stats.counts)
+    return {**stats.counts, **fidelity_counts(houses, shard.split)}
 
 
 def build_layouts(profile: Profile, progress: ProgressFn | None = None) -> StageResult:
@@ -140,6 +182,30 @@ def build_layouts(profile: Profile, progress: ProgressFn | None = None) -> Stage
     return run_shards(layout_shards(profile), _layout_worker, profile.worker_count(), progress)
 
 
+#: sha256 of a shard file's bytes -> its meta.input_digest: the shard lists of the later stages
+#: (and their checks) look up every upstream shard's digest again and again, and hashing a file
+#: costs a tenth of parsing it; keyed by content, never stale
+_STORED_DIGESTS: dict[str, str | None] = {}
+
+
+def _stored_digest(path: Path) -> str | None:
+    """``hms.shards.stored_digest``, the parse of each distinct file content done once a process."""
+    import hashlib
+    import json
+
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None
+    key = hashlib.sha256(data).hexdigest()
+    if key not in _STORED_DIGESTS:
+        try:
+            _STORED_DIGESTS[key] = json.loads(data)["meta"]["input_digest"]
+        except (ValueError, KeyError, TypeError):
+            _STORED_DIGESTS[key] = None
+    return _STORED_DIGESTS[key]
+
+
 def _chained_shards(profile: Profile, stage: str, upstream: str, upstream_asset: str, sections: tuple[str, ...],
                     message: str | None = None, upstream_shards=None) -> list[Shard]:
     """One shard per upstream shard; its inputs are that shard's file and the object library.
@@ -147,8 +213,6 @@ def _chained_shards(profile: Profile, stage: str, upstream: str, upstream_asset:
     The upstream shards must exist and be current (their stored digest is what the profile and
     their inputs give now): a stage never builds on data made under other settings.
     """
-    from hms.shards import stored_digest
-
     lib_file = library_dir(profile) / ObjectLibrary.FILE
     ups = {(u.split, u.index): u for u in upstream_shards(profile)} if upstream_shards else {}
     out = []
@@ -160,7 +224,7 @@ def _chained_shards(profile: Profile, stage: str, upstream: str, upstream_asset:
                 raise FileNotFoundError(f"{src} is missing: {hint}")
             if ups:
                 try:
-                    current = stored_digest(src) == ups[(split, i)].input_digest()
+                    current = _stored_digest(src) == ups[(split, i)].input_digest()
                 except (FileNotFoundError, KeyError):
                     current = False
                 if not current:
@@ -199,7 +263,7 @@ def _placement_worker(shard: Shard) -> dict:
             stats.update(ensure_hidden_held_out(h, library, profile, _WORLD, _renderer(profile)))
         return stats
 
-    return _per_house(shard, settle_house, "settle_seconds")
+    return _per_house(shard, settle_house, "settle_seconds", counts=fidelity_counts)
 
 
 def build_placements(profile: Profile, progress: ProgressFn | None = None) -> StageResult:
@@ -351,4 +415,14 @@ def check_files(profile: Profile, stage: str) -> tuple[list[str], dict]:
         shards = STAGE_SHARDS[stage](profile)
     except FileNotFoundError as e:  # its upstream is missing or out of date
         return [f"{e}"], {"shards": 0, "files": 0}
-    return verify_shards(shards, hint)
+    # hashing releases the GIL: the shards' files in a thread per worker, contiguous chunks in order
+    n = min(profile.worker_count(), len(shards))
+    if n <= 1:
+        return verify_shards(shards, hint)
+    from concurrent.futures import ThreadPoolExecutor
+
+    bounds = [round(i * len(shards) / n) for i in range(n + 1)]
+    with ThreadPoolExecutor(max_workers=n) as pool:
+        parts = list(pool.map(lambda ab: verify_shards(shards[ab[0]:ab[1]], hint), zip(bounds, bounds[1:])))
+    return [x for p, _ in parts for x in p], {"shards": sum(q["shards"] for _, q in parts),
+                                              "files": sum(q["files"] for _, q in parts)}

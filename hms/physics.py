@@ -22,12 +22,14 @@ resumed shard gives the same bytes as an uninterrupted one.
 
 from __future__ import annotations
 
+import bisect
 import math
 import os
 import sys
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -94,6 +96,17 @@ def quat_to_matrix(q) -> np.ndarray:
         [s * (x * y + z * w), 1 - s * (x * x + z * z), s * (y * z - x * w)],
         [s * (x * z - y * w), s * (y * z + x * w), 1 - s * (x * x + y * y)],
     ])
+
+
+@lru_cache(maxsize=8192)
+def model_file(root: Path, rel: str) -> str:
+    """``str(library.path(rel))`` for a library at ``root`` (cached: a path join per object and
+    per proposal adds up over a profile)."""
+    return str(root / rel)
+
+
+def collision_file(library: ObjectLibrary, model: ObjectModel) -> str:
+    return model_file(library.root, model.collision_mesh)
 
 
 @lru_cache(maxsize=4096)
@@ -177,24 +190,32 @@ def propose(
 
     Returns (rotation, position, slot, height) or None when nothing was found.
     """
-    verts = hull_vertices(str(library.path(model.collision_mesh))) * scale
-    weights = pose_weights(model, gen.upright_prob)
+    verts = hull_vertices(collision_file(library, model)) * scale
     xr = side_region(geom, side)
     yr = (-geom.depth / 2 + WALL_MARGIN, geom.depth / 2 - WALL_MARGIN)
     stackable = model.category in gen.stackable_categories
 
     pose_mats = _pose_matrices(model)
-    cum = np.cumsum(weights)
+    cum = _pose_cumulative(model, gen.upright_prob)
+    total, last = cum[-1], len(cum) - 1
+    # Generator.uniform(a, b) is a + (b - a) * random() (numpy's random_uniform): the same draws,
+    # without its per-call overhead; bisect on the cumulative weights is np.searchsorted(side="right")
+    jitter_lo, jitter_range = -gen.yaw_jitter, gen.yaw_jitter - -gen.yaw_jitter
+    random = rng.random
+
+    def uniform(a: float, b: float) -> float:
+        return a + (b - a) * random()
 
     def draw_pose():
-        k = min(int(np.searchsorted(cum, rng.random() * cum[-1], side="right")), len(cum) - 1)
-        yaw = float(rng.uniform(-gen.yaw_jitter, gen.yaw_jitter))
-        if rng.random() < gen.quarter_turn_prob:
+        k = min(bisect.bisect_right(cum, random() * total), last)
+        yaw = jitter_lo + jitter_range * random()
+        if random() < gen.quarter_turn_prob:
             yaw += math.pi / 2  # e.g. shoes toe first, games spine first
         cy, sy = math.cos(yaw), math.sin(yaw)
         R = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]]) @ pose_mats[k]
         v = verts @ R.T
-        return R, v, v.min(axis=0), v.max(axis=0), k
+        vt = np.ascontiguousarray(v.T)  # min/max along contiguous rows: ~3x faster, the same values
+        return R, v, vt.min(axis=1), vt.max(axis=1), k
 
     def flat_top(v, lo, hi, k) -> bool:  # only asked of accepted poses: a 2D hull each time
         return stackable and model.stable_poses[k].upright and _flat_top(v, lo, hi)
@@ -211,7 +232,8 @@ def propose(
             y_min, y_max = max(y_min, centre[2] - cy), min(y_max, centre[3] - cy)
         if x_min > x_max or y_min > y_max:
             continue  # does not fit the region in this pose
-        x, y = float(rng.uniform(x_min, x_max)), float(rng.uniform(y_min, y_max))
+        x = uniform(float(x_min), float(x_max))
+        y = uniform(float(y_min), float(y_max))
         fp = (x + lo[0], x + hi[0], y + lo[1], y + hi[1])
         if _overlaps(fp, taken, cfg.footprint_gap):
             continue
@@ -229,8 +251,8 @@ def propose(
             continue
         a0, a1, b0, b1 = sup.footprint
         # centre over the middle half of the one below: may overhang, but its weight is supported
-        cx = float(rng.uniform(a0 + 0.25 * (a1 - a0), a1 - 0.25 * (a1 - a0)))
-        cy = float(rng.uniform(b0 + 0.25 * (b1 - b0), b1 - 0.25 * (b1 - b0)))
+        cx = uniform(float(a0 + 0.25 * (a1 - a0)), float(a1 - 0.25 * (a1 - a0)))
+        cy = uniform(float(b0 + 0.25 * (b1 - b0)), float(b1 - 0.25 * (b1 - b0)))
         x, y = cx - (lo[0] + hi[0]) / 2, cy - (lo[1] + hi[1]) / 2
         fp = (x + lo[0], x + hi[0], y + lo[1], y + hi[1])
         if fp[0] < xr[0] or fp[1] > xr[1] or fp[2] < yr[0] or fp[3] > yr[1]:
@@ -251,6 +273,18 @@ def _pose_matrices_cached(model_id: str, quats: tuple) -> tuple[np.ndarray, ...]
 
 def _pose_matrices(model: ObjectModel) -> tuple[np.ndarray, ...]:
     return _pose_matrices_cached(model.id, tuple(sp.orientation for sp in model.stable_poses))
+
+
+_POSE_CUMULATIVE: dict[tuple, list[float]] = {}
+
+
+def _pose_cumulative(model: ObjectModel, upright_prob: float) -> list[float]:
+    """Cumulative weights of the model's stable poses (``layout.pose_weights``), cached per model."""
+    key = (model.id, upright_prob, tuple((sp.probability, sp.upright) for sp in model.stable_poses))
+    cum = _POSE_CUMULATIVE.get(key)
+    if cum is None:
+        cum = _POSE_CUMULATIVE[key] = np.cumsum(pose_weights(model, upright_prob)).tolist()
+    return cum
 
 
 def _flat_top(v: np.ndarray, lo: np.ndarray, hi: np.ndarray, min_share: float = 0.6) -> bool:
@@ -298,7 +332,7 @@ class ShelfWorld:
     def add(self, pl: Placement, library: ObjectLibrary, cfg: PhysicsConfig, position=None) -> int:
         c = self.client
         # the hull's vertices directly (cached per process): no OBJ parsing per shelf
-        verts = _hull_vertex_list(str(library.path(pl.model.collision_mesh)))
+        verts = _hull_vertex_list(collision_file(library, pl.model))
         col = c.createCollisionShape(self.p.GEOM_MESH, vertices=verts, meshScale=[pl.scale] * 3)
         mass = max(0.01, cfg.density * pl.model.volume * pl.scale**3)
         pos = pl.position if position is None else position
@@ -320,8 +354,9 @@ class ShelfWorld:
     def run_until_rest(self, bodies, cfg: PhysicsConfig, min_steps: int | None = None) -> int:
         min_steps = cfg.min_settle_steps if min_steps is None else min_steps
         steps = quiet = 0
+        step = self.client.stepSimulation
         while steps < cfg.max_settle_steps:
-            self.client.stepSimulation()
+            step()
             steps += 1
             if steps >= min_steps and steps % 4 == 0:
                 # at rest on several checks in a row: a rocking object passes through zero velocity
@@ -456,12 +491,25 @@ class RebuildResult:
     turn: float = 0.0
 
 
+def stored_rotation(quat) -> np.ndarray:
+    """``Rotation.from_quat(quat).as_matrix()`` without the scipy object (~5x faster): the
+    quaternion normalised, then the same expansion in the same order, so the same bits (tested)."""
+    x, y, z, w = (float(v) for v in quat)
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    x, y, z, w = x / n, y / n, z / n, w / n
+    x2, y2, z2, w2 = x * x, y * y, z * z, w * w
+    xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+    return np.array([[x2 - y2 - z2 + w2, 2 * (xy - zw), 2 * (xz + yw)],
+                     [2 * (xy + zw), -x2 + y2 - z2 + w2, 2 * (yz - xw)],
+                     [2 * (xz - yw), 2 * (yz + xw), -x2 - y2 + z2 + w2]])
+
+
 def _rebuild(world: ShelfWorld, geom: ShelfGeometry, library: ObjectLibrary, cfg: PhysicsConfig, objects) -> list:
     """A fresh world with the shelf and ``objects`` at their stored poses: (key, body, position, quaternion)."""
     world.reset(geom, cfg)
     bodies = []
     for key, model, scale, pos, quat in objects:
-        pl = Placement(key, model, scale, "whole", Rotation.from_quat(quat).as_matrix(), np.asarray(pos, float),
+        pl = Placement(key, model, scale, "whole", stored_rotation(quat), np.asarray(pos, float),
                        Slot((0, 0, 0, 0), 0, model.category, False), 0.0)
         bodies.append((key, world.add(pl, library, cfg), np.asarray(pos, float), np.asarray(quat, float)))
     return bodies
@@ -491,9 +539,11 @@ def rebuild_test(world: ShelfWorld, geom: ShelfGeometry, library: ObjectLibrary,
             drift[k] = max(drift[k], float(np.linalg.norm(np.asarray(pos) - p0)))
             turn[k] = max(turn[k], _quat_angle(np.asarray(orn), q0))
 
+    step = c.stepSimulation
+
     def run(n, every=0):
         for i in range(n):
-            c.stepSimulation()
+            step()
             if every and i % every == every - 1:
                 sample()
 
@@ -581,7 +631,7 @@ class PosedHull:
 
     @staticmethod
     def of(key: str, library: ObjectLibrary, model: ObjectModel, scale: float, position, quaternion) -> "PosedHull":
-        path = str(library.path(model.collision_mesh))
+        path = collision_file(library, model)
         R = quat_to_matrix(quaternion)
         t = np.asarray(position, float)
         eq = hull_equations(path)

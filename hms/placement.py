@@ -21,6 +21,18 @@ from hms.physics import Placement, ShelfWorld, propose, settle
 from hms.scene_graph import House, ObjectInstance, Pose, Shelf
 
 
+_FOOTPRINTS: dict[tuple, float] = {}
+
+
+def _footprint(model, upright_prob: float, scale: float = 1.0) -> float:
+    """``layout.expected_footprint`` (the same value: its model part is cached per model)."""
+    key = (model.id, upright_prob, tuple((sp.probability, sp.upright, sp.size) for sp in model.stable_poses))
+    f = _FOOTPRINTS.get(key)
+    if f is None:
+        f = _FOOTPRINTS[key] = expected_footprint(model, upright_prob)
+    return f * scale**2
+
+
 def shelf_geometry(shelf: Shelf) -> ShelfGeometry:
     return ShelfGeometry(
         width=shelf.width, depth=shelf.depth, clearance=shelf.clearance, thickness=shelf.thickness, board_z=shelf.board_z
@@ -36,18 +48,25 @@ class ModelPool:
     once in the house. ``uses`` counts the objects of each model in the house.
     """
 
-    def __init__(self, house: House, library: ObjectLibrary, profile: Profile):
+    def __init__(self, house: House, library: ObjectLibrary, profile: Profile, once: set[str] | None = None):
+        """``once``: the held-out set of the library and profile (``split.held_out_set``) when the
+        caller has it; test houses only."""
         from hms.split import held_out_set
 
         self.library, self.upright = library, profile.generation.upright_prob
-        self.once = held_out_set(library, profile) if house.split == "test" else set()
+        if house.split != "test":
+            once = set()
+        elif once is None:
+            once = held_out_set(library, profile)
+        self.once = once
         self.uses: Counter = Counter(o.model_id for o in house.objects())
+        self._by_category = library.by_category()
 
     def candidates(self, category: str, shelf: Shelf) -> list:
         on_shelf = {o.model_id for o in shelf.objects}
-        models = [m for m in self.library.by_category().get(category, [])
+        models = [m for m in self._by_category.get(category, [])
                   if m.id not in on_shelf and not (m.id in self.once and self.uses[m.id] > 0)]
-        return sorted(models, key=lambda m: (self.uses[m.id] > 0, expected_footprint(m, self.upright), m.id))
+        return sorted(models, key=lambda m: (self.uses[m.id] > 0, _footprint(m, self.upright), m.id))
 
     def take(self, model_id: str) -> None:
         self.uses[model_id] += 1
@@ -97,8 +116,11 @@ def place_house(house: House, library: ObjectLibrary, profile: Profile, world: S
     """Settle all shelves of ``house`` in place (poses, settle reports); return outcome counts."""
     import copy
 
+    from hms.split import held_out_set
+
     stats: Counter = Counter()
     g = profile.generation
+    once = held_out_set(library, profile) if house.split == "test" else set()
     for k, (_, shelf) in enumerate(house.shelves()):
         laid_out = copy.deepcopy(shelf.objects)
         for attempt, shrink in enumerate((1.0, *g.fit_scales)):
@@ -108,9 +130,10 @@ def place_house(house: House, library: ObjectLibrary, profile: Profile, world: S
                 stats[f"shelf_refit_at_scale/{shrink:g}"] += 1
             rng = house_rng(profile.seed, house.split, house.index, stage=100 + k + 10_000 * attempt)
             tried: Counter = Counter()  # outcomes of this attempt; only the last one's are kept
-            place_shelf(house, shelf, rng, library, profile, world, ModelPool(house, library, profile), tried,
-                        shrink=shrink)
-            if len(shelf.objects) >= g.objects_per_shelf[0] or attempt == len(g.fit_scales):
+            last = attempt == len(g.fit_scales)
+            place_shelf(house, shelf, rng, library, profile, world, ModelPool(house, library, profile, once), tried,
+                        shrink=shrink, short_is_discarded=not last)
+            if len(shelf.objects) >= g.objects_per_shelf[0] or last:
                 break
             stats["refit_steps"] += tried["steps"]
         stats.update(tried)
@@ -134,12 +157,16 @@ def prune_house(house: House, profile: Profile, stats: Counter) -> None:
 
 
 def place_shelf(house: House, shelf: Shelf, rng, library: ObjectLibrary, profile: Profile, world: ShelfWorld,
-                pool: ModelPool, stats: Counter, plant: str | None = None, shrink: float = 1.0) -> None:
+                pool: ModelPool, stats: Counter, plant: str | None = None, shrink: float = 1.0,
+                short_is_discarded: bool = False) -> None:
     """Place, settle and verify one shelf; write the settled poses and report into ``shelf``.
 
     ``plant``: an object id to hide: it goes to the back half first, the shelf's object with the
     largest front silhouette right in front of it, then the rest as usual. ``shrink`` scales
-    every object (``generation.fit_scales``).
+    every object (``generation.fit_scales``). ``short_is_discarded``: the caller throws the
+    result away when the shelf ends below the minimum (a refit follows), so a shelf already below
+    it after settling skips the tests of the stored shelf (they only ever drop objects); the
+    shelf's objects and report are then those of the settling alone.
     """
     g = profile.generation
     if shrink != 1.0:
@@ -147,9 +174,7 @@ def place_shelf(house: House, shelf: Shelf, rng, library: ObjectLibrary, profile
             o.scale = round(o.scale * shrink, 6)
     geom = shelf_geometry(shelf)
     placer = _ShelfPlacer(profile, library, geom, shelf, rng, pool, stats)
-    order = sorted(
-        shelf.objects, key=lambda o: (-expected_footprint(library.get(o.model_id), g.upright_prob, o.scale), o.id)
-    )
+    order = sorted(shelf.objects, key=lambda o: (-_footprint(library.get(o.model_id), g.upright_prob, o.scale), o.id))
     placements, taken, not_placed = [], [], []
     if plant is not None:
         target = next(o for o in order if o.id == plant)
@@ -235,7 +260,8 @@ def place_shelf(house: House, shelf: Shelf, rng, library: ObjectLibrary, profile
         o.pose = _stored_pose(pl)
     # what is stored must hold when rebuilt from the file (as the asset check does): objects that
     # rock or creep there (thin or curved ones on few contacts) are dropped
-    unstable = _unstable(world, geom, library, profile, shelf)
+    doomed = short_is_discarded and len(shelf.objects) < g.objects_per_shelf[0]
+    unstable = set() if doomed else _unstable(world, geom, library, profile, shelf)
     if unstable:
         for o in shelf.objects:
             if o.id in unstable:

@@ -73,23 +73,34 @@ PRIOR_P_VALUE = 1e-3
 PAPER_OBJECTS_PER_SHELF = round(118 / 14.7, 2)
 
 
+def container_rooms(houses: list[House]) -> dict[str, Counter]:
+    """Per container prior, how many of its containers stand in each room label, over ``houses``
+    (what :func:`prior_fidelity` tests)."""
+    out: dict[str, Counter] = {}
+    for h in houses:
+        for r in h.rooms:
+            for c in r.containers:
+                out.setdefault(c.prior, Counter())[r.label] += 1
+    return out
+
+
 def prior_fidelity(houses: list[House], priors) -> dict:
     """How far the houses' containers follow their priors: per container the presence rate
     against 1 - absent_prob (exact binomial test, Clopper-Pearson 95% interval) and the rooms it
     stands in against its room probabilities (chi-square goodness of fit; exact multinomial
     would be needed below ~5 expected per room, so rooms with expected counts < 5 are pooled)."""
+    return prior_fidelity_of(len(houses), container_rooms(houses), priors)
+
+
+def prior_fidelity_of(n: int, rooms_by_prior: dict[str, Counter], priors) -> dict:
+    """:func:`prior_fidelity` from the counts alone: ``n`` houses and, per container prior, its
+    containers per room label (:func:`container_rooms`, summed over shards)."""
     from scipy.stats import binomtest, chisquare
 
-    n = len(houses)
-    present: dict[str, list[str]] = {cp.name: [] for cp in priors.containers}
-    for h in houses:
-        for r in h.rooms:
-            for c in r.containers:
-                present.setdefault(c.prior, []).append(r.label)
     out = {}
     for cp in priors.containers:
-        rooms = present.get(cp.name, [])
-        k, p = len(rooms), 1.0 - cp.absent_prob
+        rooms = Counter(rooms_by_prior.get(cp.name, {}))
+        k, p = sum(rooms.values()), 1.0 - cp.absent_prob
         row = {"houses": n, "present": k, "rate": round(k / n, 4) if n else None, "prior": round(p, 4)}
         if n:
             iv = binomtest(k, n).proportion_ci(0.95)  # Clopper-Pearson, of the observed rate
@@ -101,7 +112,7 @@ def prior_fidelity(houses: list[House], priors) -> dict:
                         "p_value": round(pv, 6)})
         if k:
             names = [r for r, _ in cp.rooms]
-            obs = [rooms.count(r) for r in names]
+            obs = [rooms[r] for r in names]
             exp = [pr * k for _, pr in cp.rooms]
             extra = len(set(rooms) - set(names))  # a room the priors never name: always a failure
             # pool the rooms expected < 5 times into one cell
@@ -210,52 +221,125 @@ def check_layouts(houses: list[House], profile: Profile, split: str, priors=None
     return problems, summary
 
 
-def check_placements(
-    houses: list[House], library: ObjectLibrary, profile: Profile, max_shelves: int | None = None
-) -> tuple[list[str], dict]:
-    """Rebuild shelves from the stored poses and check them in pybullet.
+# --- the per-shelf checks, shared out over processes ------------------------------------------
 
-    Every object: has a pose, lies inside its shelf, penetrates nothing deeper than
-    ``max_penetration`` and stays put when rebuilt from them (``hms.physics.rebuild_test``).
-    """
+#: chunks per process, so that processes finish together
+CHUNKS_PER_WORKER = 4
+
+_POOL_SHARED: dict = {}
+
+
+def _pool_init(library: ObjectLibrary, profile: Profile) -> None:
+    _POOL_SHARED.update(library=library, profile=profile)
+
+
+def _pool_ready() -> None:
+    """A no-op task: submitted once per process to start them all at once."""
+
+
+def _pool_call(fn, chunk):
+    return fn(chunk, _POOL_SHARED["library"], _POOL_SHARED["profile"])
+
+
+class ShelfPool:
+    """Spawned processes that do the per-shelf work of the checks (``check_placements``,
+    ``check_supports``, ``check_at_rest``, ``check_observations``) for one library and profile,
+    started at once (they start while the caller reads the houses) and shared by every check it is
+    passed to. ``map`` gives exactly what one process would, in the same order: the shelves are
+    cut into contiguous chunks and the chunks' results are merged in order. With ``workers`` <= 1
+    everything runs in this process."""
+
+    def __init__(self, workers: int, library: ObjectLibrary, profile: Profile) -> None:
+        self.workers, self.library, self.profile = workers, library, profile
+        self._executor = None
+        if workers > 1:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+
+            self._executor = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                                 initializer=_pool_init, initargs=(library, profile))
+            for _ in range(workers):  # spawns every process now (they are started on demand)
+                self._executor.submit(_pool_ready)
+
+    def map(self, fn, items: list) -> list:
+        """``fn(chunk, library, profile)`` over contiguous chunks of ``items``: the list of results, in order."""
+        if self._executor is None or len(items) < 2:
+            return [fn(items, self.library, self.profile)]
+        n = min(len(items), self.workers * CHUNKS_PER_WORKER)
+        bounds = [round(i * len(items) / n) for i in range(n + 1)]
+        chunks = [items[a:b] for a, b in zip(bounds, bounds[1:])]
+        return list(self._executor.map(_pool_call, [fn] * len(chunks), chunks))
+
+    def close(self) -> None:
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+            self._executor = None
+
+    def __enter__(self) -> "ShelfPool":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _map(pool: ShelfPool | None, fn, items: list, library: ObjectLibrary, profile: Profile) -> list:
+    if pool is None:
+        return [fn(items, library, profile)]
+    if pool.library is not library or pool.profile is not profile:
+        raise ValueError("a ShelfPool serves the library and profile it was made with")
+    return pool.map(fn, items)
+
+
+def _rebuild_shelves(shelves: list, library: ObjectLibrary, profile: Profile) -> tuple[list[str], float, float]:
     from hms.physics import REST_TEST_MOTION, REST_TEST_STEPS, ShelfWorld, rebuild_test
     from hms.placement import shelf_geometry
 
     cfg = profile.physics
     problems: list[str] = []
-    shelves = [(h, s) for h in houses for _, s in h.shelves()]
-    if max_shelves is not None and len(shelves) > max_shelves:
-        step = len(shelves) / max_shelves
-        shelves = [shelves[int(i * step)] for i in range(max_shelves)]
-    world = ShelfWorld()
     worst_pen = worst_move = 0.0
+    world = ShelfWorld()
     try:
-        for h, s in shelves:
+        for hid, s in shelves:
             geom = shelf_geometry(s)
             objs = []
             for o in s.objects:
                 if o.pose is None:
-                    problems.append(f"{h.id}/{s.id}/{o.id}: no pose")
+                    problems.append(f"{hid}/{s.id}/{o.id}: no pose")
                     continue
                 pos = o.pose.position
                 if not (abs(pos[0]) <= geom.width / 2 and abs(pos[1]) <= geom.depth / 2 and 0 < pos[2] < geom.clearance):
-                    problems.append(f"{h.id}/{s.id}/{o.id}: outside its shelf")
+                    problems.append(f"{hid}/{s.id}/{o.id}: outside its shelf")
                 objs.append((o.id, library.get(o.model_id), o.scale, pos, o.pose.orientation))
             for r in rebuild_test(world, geom, library, cfg, objs):
                 worst_pen, worst_move = max(worst_pen, r.penetration), max(worst_move, r.moved)
                 if r.penetration > cfg.max_penetration:
-                    problems.append(f"{h.id}/{s.id}/{r.key}: penetrates {r.penetration * 1000:.2f} mm")
+                    problems.append(f"{hid}/{s.id}/{r.key}: penetrates {r.penetration * 1000:.2f} mm")
                 if r.moved > REST_TEST_MOTION:
-                    problems.append(f"{h.id}/{s.id}/{r.key}: not at rest (moved {r.moved * 1000:.1f} mm in {REST_TEST_STEPS} steps)")
+                    problems.append(f"{hid}/{s.id}/{r.key}: not at rest (moved {r.moved * 1000:.1f} mm in {REST_TEST_STEPS} steps)")
     finally:
         world.close()
+    return problems, worst_pen, worst_move
+
+
+def check_placements(
+    houses: list[House], library: ObjectLibrary, profile: Profile, max_shelves: int | None = None,
+    pool: ShelfPool | None = None,
+) -> tuple[list[str], dict]:
+    """Rebuild shelves from the stored poses and check them in pybullet.
+
+    Every object: has a pose, lies inside its shelf, penetrates nothing deeper than
+    ``max_penetration`` and stays put when rebuilt from them (``hms.physics.rebuild_test``).
+    ``max_shelves``: a sample spread over the houses; ``pool``: processes to share the shelves.
+    """
+    shelves = _sample([(h.id, s) for h in houses for _, s in h.shelves()], max_shelves)
+    parts = _map(pool, _rebuild_shelves, shelves, library, profile)
     summary = {
         "shelves_checked": len(shelves),
         "objects_checked": sum(len(s.objects) for _, s in shelves),
-        "worst_penetration_mm": round(worst_pen * 1000, 3),
-        "worst_rest_motion_mm": round(worst_move * 1000, 3),
+        "worst_penetration_mm": round(max((p[1] for p in parts), default=0.0) * 1000, 3),
+        "worst_rest_motion_mm": round(max((p[2] for p in parts), default=0.0) * 1000, 3),
     }
-    return problems, summary
+    return [x for p in parts for x in p[0]], summary
 
 
 def _sample(shelves: list, max_shelves: int | None) -> list:
@@ -271,8 +355,42 @@ def _stored(library: ObjectLibrary, shelf) -> list:
             for o in shelf.objects if o.pose is not None]
 
 
+def _rest_shelves(shelves: list, library: ObjectLibrary, profile: Profile) -> tuple[list[str], float, str | None, float]:
+    import math
+
+    from hms.physics import AT_REST_MOTION, AT_REST_SECONDS, AT_REST_TILT, ShelfWorld, rest_test
+    from hms.placement import shelf_geometry
+
+    problems: list[str] = []
+    worst_move, worst_tilt, worst_at = 0.0, 0.0, None
+    world = ShelfWorld()
+    try:
+        for hid, s in shelves:
+            for r in rest_test(world, shelf_geometry(s), library, profile.physics, _stored(library, s)):
+                if r.moved > worst_move:
+                    worst_move, worst_at = r.moved, f"{hid}/{s.id}/{r.key}"
+                worst_tilt = max(worst_tilt, r.tilt)
+                if r.moved > AT_REST_MOTION or r.tilt > AT_REST_TILT:
+                    problems.append(f"{hid}/{s.id}/{r.key}: not at rest: moved {r.moved * 1000:.1f} mm and turned "
+                                    f"{math.degrees(r.tilt):.1f} deg in {AT_REST_SECONDS:g} s after loading "
+                                    f"(limits {AT_REST_MOTION * 1000:g} mm, {math.degrees(AT_REST_TILT):g} deg)")
+    finally:
+        world.close()
+    return problems, worst_move, worst_at, worst_tilt
+
+
+def _first_worst(parts: list, value: int, where: int) -> tuple[float, str | None]:
+    """The largest ``value`` over the chunks' results and where it is (the first such, as one
+    pass over all shelves finds it)."""
+    best, at = 0.0, None
+    for p in parts:
+        if p[value] > best:
+            best, at = p[value], p[where]
+    return best, at
+
+
 def check_at_rest(houses: list[House], library: ObjectLibrary, profile: Profile,
-                  max_shelves: int | None = None) -> tuple[list[str], dict]:
+                  max_shelves: int | None = None, pool: ShelfPool | None = None) -> tuple[list[str], dict]:
     """Every object stays at rest for ``AT_REST_SECONDS`` of simulation after its shelf is rebuilt
     from the stored poses (``hms.physics.rest_test``, the settling world's contact settings): it
     gets no farther than ``AT_REST_MOTION`` from its stored position nor turns more than
@@ -280,63 +398,59 @@ def check_at_rest(houses: list[House], library: ObjectLibrary, profile: Profile,
     ~50 ms a shelf."""
     import math
 
-    from hms.physics import AT_REST_MOTION, AT_REST_SECONDS, AT_REST_TILT, ShelfWorld, rest_test
-    from hms.placement import shelf_geometry
+    from hms.physics import AT_REST_SECONDS
 
-    shelves = _sample([(h, s) for h in houses for _, s in h.shelves()], max_shelves)
-    problems: list[str] = []
-    worst_move, worst_tilt, worst_at = 0.0, 0.0, None
-    world = ShelfWorld()
-    try:
-        for h, s in shelves:
-            for r in rest_test(world, shelf_geometry(s), library, profile.physics, _stored(library, s)):
-                if r.moved > worst_move:
-                    worst_move, worst_at = r.moved, f"{h.id}/{s.id}/{r.key}"
-                worst_tilt = max(worst_tilt, r.tilt)
-                if r.moved > AT_REST_MOTION or r.tilt > AT_REST_TILT:
-                    problems.append(f"{h.id}/{s.id}/{r.key}: not at rest: moved {r.moved * 1000:.1f} mm and turned "
-                                    f"{math.degrees(r.tilt):.1f} deg in {AT_REST_SECONDS:g} s after loading "
-                                    f"(limits {AT_REST_MOTION * 1000:g} mm, {math.degrees(AT_REST_TILT):g} deg)")
-    finally:
-        world.close()
-    return problems, {
+    shelves = _sample([(h.id, s) for h in houses for _, s in h.shelves()], max_shelves)
+    parts = _map(pool, _rest_shelves, shelves, library, profile)
+    worst_move, worst_at = _first_worst(parts, 1, 2)
+    return [x for p in parts for x in p[0]], {
         "shelves_checked": len(shelves),
         "objects_checked": sum(len(s.objects) for _, s in shelves),
         "seconds_simulated": AT_REST_SECONDS,
         "worst_motion_mm": round(worst_move * 1000, 3),
         "worst_motion_at": worst_at,
-        "worst_turn_deg": round(math.degrees(worst_tilt), 3),
+        "worst_turn_deg": round(math.degrees(max((p[3] for p in parts), default=0.0)), 3),
     }
 
 
-def check_supports(houses: list[House], library: ObjectLibrary, profile: Profile) -> tuple[list[str], dict]:
-    """Every object of every shelf is carried, from the hulls at the stored poses alone
-    (``hms.physics.supports``): its lowest point on the board or it touches objects below it,
-    the weight of it and of what rests on it over those contacts, and no pile higher than
-    ``generation.max_pile``. ~1 ms a shelf."""
+def _support_shelves(shelves: list, library: ObjectLibrary, profile: Profile) -> tuple[list[str], Counter, int]:
     from hms.physics import posed_hulls, supports
 
     max_pile = profile.generation.max_pile
     problems: list[str] = []
     levels: Counter = Counter()
     n = 0
-    for h in houses:
-        for _, s in h.shelves():
-            for k, sp in supports(posed_hulls(library, _stored(library, s))).items():
-                n += 1
-                levels[sp.level] += 1
-                where = f"{h.id}/{s.id}/{k}"
-                if sp.level is None:
-                    problems.append(f"{where}: nothing carries it (its lowest point {sp.bottom * 1000:.1f} mm above "
-                                    "the board touches nothing below it)")
-                elif not sp.balanced:
-                    problems.append(f"{where}: not balanced: the weight of it and its load lies outside its contacts "
-                                    f"with {', '.join(sp.supporters) or 'the board'}")
-                elif sp.level > max_pile:
-                    problems.append(f"{where}: in a pile {sp.level} high (on {', '.join(sp.supporters)}), "
-                                    f"generation.max_pile is {max_pile}")
-    return problems, {"objects_checked": n, "pile_levels": {str(k): v for k, v in sorted(levels.items(), key=str)},
-                      "max_pile": max_pile}
+    for hid, s in shelves:
+        for k, sp in supports(posed_hulls(library, _stored(library, s))).items():
+            n += 1
+            levels[sp.level] += 1
+            where = f"{hid}/{s.id}/{k}"
+            if sp.level is None:
+                problems.append(f"{where}: nothing carries it (its lowest point {sp.bottom * 1000:.1f} mm above "
+                                "the board touches nothing below it)")
+            elif not sp.balanced:
+                problems.append(f"{where}: not balanced: the weight of it and its load lies outside its contacts "
+                                f"with {', '.join(sp.supporters) or 'the board'}")
+            elif sp.level > max_pile:
+                problems.append(f"{where}: in a pile {sp.level} high (on {', '.join(sp.supporters)}), "
+                                f"generation.max_pile is {max_pile}")
+    return problems, levels, n
+
+
+def check_supports(houses: list[House], library: ObjectLibrary, profile: Profile,
+                   pool: ShelfPool | None = None) -> tuple[list[str], dict]:
+    """Every object of every shelf is carried, from the hulls at the stored poses alone
+    (``hms.physics.supports``): its lowest point on the board or it touches objects below it,
+    the weight of it and of what rests on it over those contacts, and no pile higher than
+    ``generation.max_pile``. ~1 ms a shelf."""
+    parts = _map(pool, _support_shelves, [(h.id, s) for h in houses for _, s in h.shelves()], library, profile)
+    levels: Counter = Counter()
+    for p in parts:
+        levels.update(p[1])
+    return [x for p in parts for x in p[0]], {
+        "objects_checked": sum(p[2] for p in parts),
+        "pile_levels": {str(k): v for k, v in sorted(levels.items(), key=str)},
+        "max_pile": profile.generation.max_pile}
 
 
 #: rendered depth of an object may lie this far outside the depth range of its collision hull at
@@ -345,69 +459,75 @@ def check_supports(houses: list[House], library: ObjectLibrary, profile: Profile
 DEPTH_TOLERANCE = 0.0015  # m
 
 
-def check_observations(houses: list[House], library: ObjectLibrary, profile: Profile) -> tuple[list[str], dict]:
+def _observe_shelves(shelves: list, library: ObjectLibrary, profile: Profile) -> tuple:
+    from hms.observe import MIN_OBJECT_PIXELS
+    from hms.paths import profile_dir
+    from hms.physics import collision_file, hull_vertices, quat_to_matrix
+
+    root = profile_dir(profile.name)
+    min_visible = profile.detector.min_visible
+    problems: list[str] = []
+    worst_depth, worst_depth_at, worst_carcass, n = 0.0, None, 1.0, 0
+    for hid, s in shelves:
+        if not s.render:
+            problems.append(f"{hid}/{s.id}: not rendered")
+            continue
+        with np.load(root / s.render["layers"], allow_pickle=False) as z:
+            cam, ids, windows = z["camera"], [str(i) for i in z["ids"]], z["windows"]
+            obj_depth, bay_depth = z["obj_depth"], z["bay_depth"]
+        eye, target = cam[3:6], cam[6:9]
+        axis = (target - eye) / np.linalg.norm(target - eye)
+        offsets = np.r_[0, np.cumsum(windows[:, 2].astype(np.int64) * windows[:, 3])]
+        index = {k: i for i, k in enumerate(ids)}
+        for o in s.objects:
+            n += 1
+            where = f"{hid}/{s.id}/{o.id}"
+            if not o.pixels or o.pixels < MIN_OBJECT_PIXELS:
+                problems.append(f"{where}: no pixels in the image ({o.pixels} when rendered alone)")
+            if o.removals is None:
+                problems.append(f"{where}: no feasible removal sequence")
+            i = index.get(o.id)
+            if i is None:
+                problems.append(f"{where}: no layer")
+                continue
+            y0, x0, hh, ww = (int(v) for v in windows[i])
+            d = obj_depth[offsets[i]:offsets[i + 1]].reshape(hh, ww)
+            mask = np.isfinite(d)
+            if not mask.any():
+                continue
+            carcass = float((bay_depth[y0:y0 + hh, x0:x0 + ww][mask] < d[mask]).mean())
+            worst_carcass = min(worst_carcass, 1.0 - carcass)
+            if 1.0 - carcass < min_visible:
+                problems.append(f"{where}: the shelf's carcass alone hides {carcass:.0%} of it: never detectable")
+            m = library.get(o.model_id)
+            v = (hull_vertices(collision_file(library, m)) * o.scale) @ quat_to_matrix(
+                o.pose.orientation).T + np.asarray(o.pose.position)
+            hd = (v - eye) @ axis
+            out = max(float(hd.min() - d[mask].min()), float(d[mask].max() - hd.max()), 0.0)
+            if out > worst_depth:
+                worst_depth, worst_depth_at = out, where
+            if out > DEPTH_TOLERANCE:
+                problems.append(f"{where}: rendered depth lies {out * 1000:.1f} mm outside its collision hull's "
+                                f"depth range (the visual mesh pokes out of the hull; tolerance "
+                                f"{DEPTH_TOLERANCE * 1000:g} mm)")
+    return problems, worst_depth, worst_depth_at, worst_carcass, n
+
+
+def check_observations(houses: list[House], library: ObjectLibrary, profile: Profile,
+                       pool: ShelfPool | None = None) -> tuple[list[str], dict]:
     """Every object of every rendered shelf, from the stored observations and the depth layers
     (only their depth arrays are read: ~2 ms a shelf): it has pixels when rendered alone
     (``observe.MIN_OBJECT_PIXELS``); the shelf's carcass alone does not keep it below the
     detector's threshold (else no removal could ever make it detectable); it has a feasible
     removal sequence; its rendered depth lies within its collision hull's depth range at its pose
     (``DEPTH_TOLERANCE``: the visual mesh and the hull agree)."""
-    from hms.observe import MIN_OBJECT_PIXELS
-    from hms.paths import profile_dir
-    from hms.physics import hull_vertices, quat_to_matrix
-
-    root = profile_dir(profile.name)
-    min_visible = profile.detector.min_visible
-    problems: list[str] = []
-    worst_depth, worst_depth_at, worst_carcass, n = 0.0, None, 1.0, 0
-    for h in houses:
-        for _, s in h.shelves():
-            if not s.render:
-                problems.append(f"{h.id}/{s.id}: not rendered")
-                continue
-            with np.load(root / s.render["layers"], allow_pickle=False) as z:
-                cam, ids, windows = z["camera"], [str(i) for i in z["ids"]], z["windows"]
-                obj_depth, bay_depth = z["obj_depth"], z["bay_depth"]
-            eye, target = cam[3:6], cam[6:9]
-            axis = (target - eye) / np.linalg.norm(target - eye)
-            offsets = np.r_[0, np.cumsum(windows[:, 2].astype(np.int64) * windows[:, 3])]
-            index = {k: i for i, k in enumerate(ids)}
-            for o in s.objects:
-                n += 1
-                where = f"{h.id}/{s.id}/{o.id}"
-                if not o.pixels or o.pixels < MIN_OBJECT_PIXELS:
-                    problems.append(f"{where}: no pixels in the image ({o.pixels} when rendered alone)")
-                if o.removals is None:
-                    problems.append(f"{where}: no feasible removal sequence")
-                i = index.get(o.id)
-                if i is None:
-                    problems.append(f"{where}: no layer")
-                    continue
-                y0, x0, hh, ww = (int(v) for v in windows[i])
-                d = obj_depth[offsets[i]:offsets[i + 1]].reshape(hh, ww)
-                mask = np.isfinite(d)
-                if not mask.any():
-                    continue
-                carcass = float((bay_depth[y0:y0 + hh, x0:x0 + ww][mask] < d[mask]).mean())
-                worst_carcass = min(worst_carcass, 1.0 - carcass)
-                if 1.0 - carcass < min_visible:
-                    problems.append(f"{where}: the shelf's carcass alone hides {carcass:.0%} of it: never detectable")
-                m = library.get(o.model_id)
-                v = (hull_vertices(str(library.path(m.collision_mesh))) * o.scale) @ quat_to_matrix(
-                    o.pose.orientation).T + np.asarray(o.pose.position)
-                hd = (v - eye) @ axis
-                out = max(float(hd.min() - d[mask].min()), float(d[mask].max() - hd.max()), 0.0)
-                if out > worst_depth:
-                    worst_depth, worst_depth_at = out, where
-                if out > DEPTH_TOLERANCE:
-                    problems.append(f"{where}: rendered depth lies {out * 1000:.1f} mm outside its collision hull's "
-                                    f"depth range (the visual mesh pokes out of the hull; tolerance "
-                                    f"{DEPTH_TOLERANCE * 1000:g} mm)")
-    return problems, {
-        "objects_checked": n,
+    parts = _map(pool, _observe_shelves, [(h.id, s) for h in houses for _, s in h.shelves()], library, profile)
+    worst_depth, worst_depth_at = _first_worst(parts, 1, 2)
+    return [x for p in parts for x in p[0]], {
+        "objects_checked": sum(p[4] for p in parts),
         "worst_depth_outside_hull_mm": round(worst_depth * 1000, 3),
         "worst_depth_at": worst_depth_at,
-        "lowest_visibility_behind_carcass_alone": round(worst_carcass, 4),
+        "lowest_visibility_behind_carcass_alone": round(min((p[3] for p in parts), default=1.0), 4),
     }
 
 

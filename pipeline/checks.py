@@ -64,6 +64,17 @@ def layouts_valid(hms: HMSProfile) -> AssetCheckResult:
 
 
 AT_REST_SHELVES = 30  # per split: 1 s of simulation each, ~50 ms a shelf
+#: from this many houses (both splits) the per-shelf work of a check is shared out over the
+#: profile's worker processes (hms.verify.ShelfPool); below, starting them costs more than it saves
+POOL_MIN_HOUSES = 20
+
+
+def _shelf_pool(profile, library):
+    from hms.verify import ShelfPool
+
+    g = profile.generation
+    return ShelfPool(profile.worker_count() if g.train_graphs + g.test_graphs >= POOL_MIN_HOUSES else 1,
+                     library, profile)
 
 
 @asset_check(asset="object_placements", description="Settled shelves rebuilt in pybullet from the stored poses: every "
@@ -80,12 +91,13 @@ def placements_verified(hms: HMSProfile) -> AssetCheckResult:
     def check(split):
         houses = load_houses(profile, "placements", split)
         p1, s1 = _layout_rules(profile, houses, split, library)
-        p2, s2 = check_placements(houses, library, profile, max_shelves=400)
-        p3, s3 = check_supports(houses, library, profile)
-        p4, s4 = check_at_rest(houses, library, profile, max_shelves=AT_REST_SHELVES)
+        p2, s2 = check_placements(houses, library, profile, max_shelves=400, pool=pool)
+        p3, s3 = check_supports(houses, library, profile, pool=pool)
+        p4, s4 = check_at_rest(houses, library, profile, max_shelves=AT_REST_SHELVES, pool=pool)
         return p1 + p2 + p3 + p4, {**s1, **s2, "supports": s3, "at_rest": s4}
 
-    return _per_split(check)
+    with _shelf_pool(profile, library) as pool:
+        return _per_split(check)
 
 
 @asset_check(asset="renders", description="Stored visibilities equal visible pixels in the layer composite / pixels "
@@ -102,10 +114,11 @@ def visibility_consistent(hms: HMSProfile) -> AssetCheckResult:
     def check(split):
         houses = load_houses(profile, "renders", split)
         p1, s1 = check_renders(houses, profile)
-        p2, s2 = check_observations(houses, library, profile)
+        p2, s2 = check_observations(houses, library, profile, pool=pool)
         return p1 + p2, {**s1, "every_shelf": s2}
 
-    return _per_split(check)
+    with _shelf_pool(profile, library) as pool:
+        return _per_split(check)
 
 
 @asset_check(asset="dataset_split", description="Held-out objects are never training targets; every target is "

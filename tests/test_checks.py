@@ -217,3 +217,37 @@ def test_check_split_finds_a_held_out_training_target(ci_run, ci_profile):
                    for p in check_split({"test": [t]}, held, ci_profile.detector.min_visible)[0])
     finally:
         t.target = target
+
+
+def test_checks_shared_over_processes_give_exactly_what_one_process_gives(ci_run, ci_profile, ci_library):
+    """The per-shelf work of placements_verified and visibility_consistent, shared over spawned
+    processes (hms.verify.ShelfPool), returns the same problems in the same order and the same
+    summaries as one process: on data broken on many shelves, so that every chunk has some."""
+    import copy
+
+    from hms.generation import SPLITS, load_houses
+    from hms.scene_graph import Pose
+    from hms.verify import ShelfPool, check_at_rest, check_observations, check_placements, check_supports
+
+    placed = copy.deepcopy([h for sp in SPLITS for h in load_houses(ci_profile, "placements", sp)])
+    rendered = copy.deepcopy([h for sp in SPLITS for h in load_houses(ci_profile, "renders", sp)])
+    for k, (_, s) in enumerate((hs, s) for h in placed for hs, s in h.shelves()):
+        if k % 3 == 0:  # 5 cm up: nothing carries it, it falls when rebuilt
+            o = s.objects[k % len(s.objects)]
+            o.pose = Pose((o.pose.position[0], o.pose.position[1], o.pose.position[2] + 0.05), o.pose.orientation)
+    for k, (_, s) in enumerate((hs, s) for h in rendered for hs, s in h.shelves()):
+        if k % 4 == 1:
+            s.objects[-1].removals, s.objects[0].pixels = None, 0
+
+    def run(pool):
+        return [check_placements(placed, ci_library, ci_profile, max_shelves=None, pool=pool),
+                check_supports(placed, ci_library, ci_profile, pool=pool),
+                check_at_rest(placed, ci_library, ci_profile, max_shelves=12, pool=pool),
+                check_observations(rendered, ci_library, ci_profile, pool=pool)]
+
+    alone = run(None)
+    assert all(len(problems) >= 3 for problems, _ in alone), [p for p, _ in alone]
+    with ShelfPool(2, ci_library, ci_profile) as pool:
+        assert run(pool) == alone
+    with ShelfPool(1, ci_library, ci_profile) as pool:  # one worker: all in this process
+        assert run(pool) == alone

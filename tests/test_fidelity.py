@@ -65,6 +65,59 @@ def test_a_shelf_too_small_at_real_size_is_placed_again_smaller(ci_profile, ci_l
     assert stats2["shelves"] == 1 and stats2["refit_steps"] > 0
 
 
+def test_a_refit_attempt_left_below_the_minimum_skips_the_stored_shelf_tests_and_changes_nothing(
+        ci_profile, ci_library, monkeypatch):
+    """An attempt that settling already leaves below the shelf minimum is thrown away for a
+    smaller refit: its rebuild and unseen-object tests (which only ever drop objects) are skipped,
+    and the house comes out exactly as when every attempt is tested."""
+    import hms.placement as placement
+    from hms.physics import ShelfWorld
+    from hms.scene_graph import to_jsonable
+
+    h, _ = _tight_house(ci_profile, ci_library)
+    calls = []
+    real_unstable, real_place_shelf = placement._unstable, placement.place_shelf
+    monkeypatch.setattr(placement, "_unstable", lambda *a, **k: calls.append(1) or real_unstable(*a, **k))
+    world = ShelfWorld()
+    try:
+        skipped = copy.deepcopy(h)
+        stats_skipped = placement.place_house(skipped, ci_library, ci_profile, world)
+        n_skipped = len(calls)
+        monkeypatch.setattr(placement, "place_shelf",
+                            lambda *a, **k: real_place_shelf(*a, **{**k, "short_is_discarded": False}))
+        calls.clear()
+        tested = copy.deepcopy(h)
+        stats_tested = placement.place_house(tested, ci_library, ci_profile, world)
+        n_tested = len(calls)
+    finally:
+        world.close()
+    assert stats_skipped["shelf_refit"] >= 1 and n_skipped < n_tested
+    assert to_jsonable(skipped) == to_jsonable(tested) and stats_skipped == stats_tested
+
+
+def test_fidelity_metadata_from_the_workers_counts_equals_reading_the_houses(ci_run, ci_profile):
+    """The layouts and placements assets report the priors tests from the counts their workers
+    took of the houses they wrote (no second read of every house); with a shard's counts missing
+    (shards written before they existed) they read the houses, with the same result."""
+    from hms.generation import FIDELITY, build_layouts, build_placements, fidelity_of_stats
+    from pipeline.assets.generation import _fidelity
+
+    def values(meta):
+        return {k: getattr(v, "value", v) for k, v in meta.items()}
+
+    for stage, build in (("layouts", build_layouts), ("placements", build_placements)):
+        stats = build(ci_profile).stats  # every shard reused: the stats their workers saved
+        assert stats[f"{FIDELITY}train/houses"] == ci_profile.generation.train_graphs
+        assert fidelity_of_stats(ci_profile, stats) is not None
+        from_houses = values(_fidelity(ci_profile, stage, {}))
+        assert values(_fidelity(ci_profile, stage, stats)) == from_houses
+        assert from_houses["objects_per_shelf_mean"] > 0 and "| train |" in from_houses["priors_fidelity"]
+        short = dict(stats)
+        short[f"{FIDELITY}test/houses"] -= 1  # one house's shard without its counts
+        assert fidelity_of_stats(ci_profile, short) is None
+        assert values(_fidelity(ci_profile, stage, short)) == from_houses
+
+
 def test_physics_keeps_every_container_of_the_layouts(ci_run, ci_profile):
     """Physics may leave out a shelf it cannot fill, never a container the priors put there."""
     for split in ("train", "test"):

@@ -106,3 +106,28 @@ def test_place_house_keeps_every_model_once_a_shelf(world, ci_profile, ci_librar
     assert {o.id for o in house.objects()} - before == set() or stats["topped_up"] > 0
     for _, s in house.shelves():
         assert s.settle["verified"] and len(s.objects) >= ci_profile.generation.objects_per_shelf[0]
+
+
+def test_proposals_draw_the_numbers_generator_uniform_draws():
+    """propose draws its uniforms as a + (b - a) * random(), numpy's own formula without the
+    per-call cost of Generator.uniform: the same numbers from the same stream, so the same shelves."""
+    a, b = np.random.default_rng(5), np.random.default_rng(5)
+    for i in range(5000):
+        lo = -0.3 + 0.00123 * i
+        hi = lo + 0.0517 * (i % 7) + 1e-9 * (i % 3)
+        assert a.uniform(lo, hi) == lo + (hi - lo) * b.random()
+    assert a.random() == b.random()
+
+
+def test_stored_rotation_is_scipys_rotation_bit_for_bit():
+    """Shelves are rebuilt from stored quaternions through hms.physics.stored_rotation, scipy's
+    from_quat(...).as_matrix() without the object: the same bits, so the same rebuilt worlds."""
+    from scipy.spatial.transform import Rotation
+
+    from hms.physics import stored_rotation
+
+    rng = np.random.default_rng(3)
+    for i in range(20000):
+        q = rng.standard_normal(4)
+        q = np.round(q / np.linalg.norm(q), 6) if i % 2 else q  # stored (rounded) and raw
+        assert np.array_equal(stored_rotation(q), Rotation.from_quat(q).as_matrix()), q

@@ -3,29 +3,37 @@
 
 from dagster import AssetExecutionContext, MaterializeResult, MetadataValue, asset
 
-from hms.generation import SPLITS, build_layouts, build_placements, load_houses
+from hms.generation import FIDELITY, SPLITS, build_layouts, build_placements, load_houses
 from pipeline.assets import stage_metadata
 from pipeline.progress import log_progress
 from pipeline.resources import HMSProfile
 
 
-def _fidelity(profile, stage: str) -> dict:
+def _fidelity(profile, stage: str, stats: dict) -> dict:
     """How the stage's houses follow the priors: presence and rooms per container, objects per
-    shelf against the paper's (hms.verify.prior_fidelity)."""
+    shelf against the paper's (hms.verify.prior_fidelity). From the counts its shards' workers
+    took of the houses they wrote (hms.generation.fidelity_counts, in ``stats``); the houses are
+    read again only when some shard lacks them (written before they were counted)."""
+    from hms.generation import fidelity_of_stats
     from hms.priors import load_priors
-    from hms.verify import PAPER_OBJECTS_PER_SHELF, fidelity_markdown, prior_fidelity
+    from hms.verify import PAPER_OBJECTS_PER_SHELF, container_rooms, fidelity_markdown, prior_fidelity_of
 
-    fid, per_shelf = {}, []
-    for split in SPLITS:
-        houses = load_houses(profile, stage, split)
-        if houses:
-            fid[split] = prior_fidelity(houses, load_priors(profile, split))
-            per_shelf += [len(s.objects) for h in houses for _, s in h.shelves()]
+    counts = fidelity_of_stats(profile, stats)
+    if counts is None:
+        counts = {}
+        for split in SPLITS:
+            houses = load_houses(profile, stage, split)
+            shelves = [s for h in houses for _, s in h.shelves()]
+            counts[split] = {"houses": len(houses), "shelves": len(shelves),
+                             "objects": sum(len(s.objects) for s in shelves), "rooms": container_rooms(houses)}
+    fid = {split: prior_fidelity_of(c["houses"], c["rooms"], load_priors(profile, split))
+           for split, c in counts.items() if c["houses"]}
     outside = sorted(f"{sp}/{k}" for sp, f in fid.items() for k, v in f.items() if not v.get("within_ci95", True))
     meta = {"priors_fidelity": MetadataValue.md(fidelity_markdown(fid)),
             "containers_outside_ci95": MetadataValue.json(outside)}
-    if per_shelf:
-        meta["objects_per_shelf_mean"] = round(sum(per_shelf) / len(per_shelf), 2)
+    shelves, objects = sum(c["shelves"] for c in counts.values()), sum(c["objects"] for c in counts.values())
+    if shelves:
+        meta["objects_per_shelf_mean"] = round(objects / shelves, 2)
         meta["objects_per_shelf_paper"] = PAPER_OBJECTS_PER_SHELF
     return meta
 
@@ -61,12 +69,13 @@ def storage_layouts(context: AssetExecutionContext, hms: HMSProfile) -> Material
                 "shelves_per_house": round(s.get("shelves", 0) / houses, 2),
                 "objects_per_house": round(s.get("objects", 0) / houses, 2),
                 "sampling_events": MetadataValue.json(
-                    {k: int(v) for k, v in sorted(s.items()) if k not in ("houses", "rooms", "containers", "shelves", "objects")}
+                    {k: int(v) for k, v in sorted(s.items())
+                     if k not in ("houses", "rooms", "containers", "shelves", "objects") and not k.startswith(FIDELITY)}
                 ),
                 "objects_asked_per_shelf": round(s.get("objects_asked", 0) / max(1, s.get("shelves", 0)), 2),
             }
         )
-    meta.update(_fidelity(profile, "layouts"))
+    meta.update(_fidelity(profile, "layouts", s))
     return MaterializeResult(metadata=meta)
 
 
@@ -93,12 +102,12 @@ def object_placements(context: AssetExecutionContext, hms: HMSProfile) -> Materi
                 "failed_verification_rate": round(failed_first / objects, 4),
                 "no_free_footprint_rate": round(s.get("no_free_footprint", 0) / objects, 4),
                 "dropped_rate": round(s.get("dropped", 0) / objects, 4),
-                "outcomes": MetadataValue.json({k: int(v) for k, v in sorted(s.items())
-                                                if k != "settle_seconds" and not k.startswith("category/")}),
+                "outcomes": MetadataValue.json({k: int(v) for k, v in sorted(s.items()) if k != "settle_seconds"
+                                                and not k.startswith(("category/", FIDELITY))}),
                 "per_category": MetadataValue.md(_category_table(s)),
                 "shelves_refit_smaller": int(s.get("shelf_refit", 0)),
                 "shelves_dropped_below_minimum": int(s.get("shelves_dropped_below_minimum", 0)),
             }
         )
-    meta.update(_fidelity(profile, "placements"))
+    meta.update(_fidelity(profile, "placements", s))
     return MaterializeResult(metadata=meta)
