@@ -182,30 +182,6 @@ def build_layouts(profile: Profile, progress: ProgressFn | None = None) -> Stage
     return run_shards(layout_shards(profile), _layout_worker, profile.worker_count(), progress)
 
 
-#: sha256 of a shard file's bytes -> its meta.input_digest: the shard lists of the later stages
-#: (and their checks) look up every upstream shard's digest again and again, and hashing a file
-#: costs a tenth of parsing it; keyed by content, never stale
-_STORED_DIGESTS: dict[str, str | None] = {}
-
-
-def _stored_digest(path: Path) -> str | None:
-    """``hms.shards.stored_digest``, the parse of each distinct file content done once a process."""
-    import hashlib
-    import json
-
-    try:
-        data = path.read_bytes()
-    except OSError:
-        return None
-    key = hashlib.sha256(data).hexdigest()
-    if key not in _STORED_DIGESTS:
-        try:
-            _STORED_DIGESTS[key] = json.loads(data)["meta"]["input_digest"]
-        except (ValueError, KeyError, TypeError):
-            _STORED_DIGESTS[key] = None
-    return _STORED_DIGESTS[key]
-
-
 def _chained_shards(profile: Profile, stage: str, upstream: str, upstream_asset: str, sections: tuple[str, ...],
                     message: str | None = None, upstream_shards=None) -> list[Shard]:
     """One shard per upstream shard; its inputs are that shard's file and the object library.
@@ -213,6 +189,8 @@ def _chained_shards(profile: Profile, stage: str, upstream: str, upstream_asset:
     The upstream shards must exist and be current (their stored digest is what the profile and
     their inputs give now): a stage never builds on data made under other settings.
     """
+    from hms.shards import stored_digest
+
     lib_file = library_dir(profile) / ObjectLibrary.FILE
     ups = {(u.split, u.index): u for u in upstream_shards(profile)} if upstream_shards else {}
     out = []
@@ -224,7 +202,7 @@ def _chained_shards(profile: Profile, stage: str, upstream: str, upstream_asset:
                 raise FileNotFoundError(f"{src} is missing: {hint}")
             if ups:
                 try:
-                    current = _stored_digest(src) == ups[(split, i)].input_digest()
+                    current = stored_digest(src) == ups[(split, i)].input_digest()
                 except (FileNotFoundError, KeyError):
                     current = False
                 if not current:

@@ -75,13 +75,26 @@ def _load_stats(output: Path) -> dict:
         return {}
 
 
+#: sha256 of a shard file's bytes -> its meta.input_digest: the shard lists of the later stages
+#: (and their checks) look up every upstream shard's digest again and again, and hashing a file
+#: costs a tenth of parsing it; keyed by content, never stale
+_STORED_DIGESTS: dict[str, str | None] = {}
+
+
 def stored_digest(path: Path) -> str | None:
-    """The ``meta.input_digest`` of an existing shard file, or None (missing or unreadable)."""
+    """The ``meta.input_digest`` of an existing shard file, or None (missing or unreadable); the
+    parse of each distinct file content is done once a process."""
     try:
-        with open(path) as f:
-            return json.load(f)["meta"]["input_digest"]
-    except (OSError, ValueError, KeyError, TypeError):
+        data = path.read_bytes()
+    except OSError:
         return None
+    key = hashlib.sha256(data).hexdigest()
+    if key not in _STORED_DIGESTS:
+        try:
+            _STORED_DIGESTS[key] = json.loads(data)["meta"]["input_digest"]
+        except (ValueError, KeyError, TypeError):
+            _STORED_DIGESTS[key] = None
+    return _STORED_DIGESTS[key]
 
 
 #: a worker's stats may carry, under this key, the paths of the files it wrote besides its output
