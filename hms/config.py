@@ -365,6 +365,13 @@ class Profile(_Strict):
     def source(self) -> str:
         return self._source or self.name
 
+    def on_device(self, device: str) -> "Profile":
+        """This profile with ``training.device`` set to ``device`` (``hms run --device``); the
+        device is part of the training record, so switching it trains the models again."""
+        if device not in ("cpu", "cuda"):
+            raise ConfigError(f"--device {device!r}: expected cpu or cuda")
+        return self.model_copy(update={"training": self.training.model_copy(update={"device": device})})
+
     def digest(self, *sections: str) -> str:
         """Stable hash of the named sections (all when none), for shard reuse decisions."""
         data = self.model_dump(mode="json")

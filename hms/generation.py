@@ -344,11 +344,24 @@ def _split_worker(shard: Shard) -> dict:
 
 def build_split(profile: Profile, progress: ProgressFn | None = None) -> StageResult:
     """Held-out targets, per-house target(s), one JSON per scene graph and an index (sharded)."""
-    from hms.io import atomic_write_text, read_json
-    from hms.split import held_out_models, held_out_set
-    from hms.scene_graph import dumps
+    from hms.io import atomic_write_text
 
     result = run_shards(split_shards(profile), _split_worker, profile.worker_count(), progress, prune=HOUSE_FILES)
+    atomic_write_text(dataset_index_path(profile), dataset_index(profile))  # always rewritten: derived data
+    return result
+
+
+def dataset_index_path(profile: Profile) -> Path:
+    return profile_dir(profile.name) / "dataset" / "index.json"
+
+
+def dataset_index(profile: Profile) -> str:
+    """The text of ``dataset/index.json``: held-out models and every house's row, from the
+    dataset shards. It is derived from them, so the check recomputes it instead of a checksum."""
+    from hms.io import read_json
+    from hms.scene_graph import dumps
+    from hms.split import held_out_models, held_out_set
+
     lib = _library(profile)
     index = {"profile": profile.name, "seed": profile.seed, "held_out": held_out_models(lib, profile),
              "held_out_with_variants": sorted(held_out_set(lib, profile))}
@@ -357,8 +370,7 @@ def build_split(profile: Profile, progress: ProgressFn | None = None) -> StageRe
         for i, _ in enumerate(shard_ranges(profile, split)):
             rows += read_json(shard_path(profile, "dataset", split, i))["houses"]
         index[split] = rows
-    atomic_write_text(profile_dir(profile.name) / "dataset" / "index.json", dumps(index))
-    return result
+    return dumps(index)
 
 
 def load_dataset(profile: Profile, split: str) -> list[House]:
@@ -396,11 +408,22 @@ def check_files(profile: Profile, stage: str) -> tuple[list[str], dict]:
     # hashing releases the GIL: the shards' files in a thread per worker, contiguous chunks in order
     n = min(profile.worker_count(), len(shards))
     if n <= 1:
-        return verify_shards(shards, hint)
-    from concurrent.futures import ThreadPoolExecutor
+        problems, summary = verify_shards(shards, hint)
+    else:
+        from concurrent.futures import ThreadPoolExecutor
 
-    bounds = [round(i * len(shards) / n) for i in range(n + 1)]
-    with ThreadPoolExecutor(max_workers=n) as pool:
-        parts = list(pool.map(lambda ab: verify_shards(shards[ab[0]:ab[1]], hint), zip(bounds, bounds[1:])))
-    return [x for p, _ in parts for x in p], {"shards": sum(q["shards"] for _, q in parts),
-                                              "files": sum(q["files"] for _, q in parts)}
+        bounds = [round(i * len(shards) / n) for i in range(n + 1)]
+        with ThreadPoolExecutor(max_workers=n) as pool:
+            parts = list(pool.map(lambda ab: verify_shards(shards[ab[0]:ab[1]], hint), zip(bounds, bounds[1:])))
+        problems = [x for p, _ in parts for x in p]
+        summary = {"shards": sum(q["shards"] for _, q in parts), "files": sum(q["files"] for _, q in parts)}
+    if stage == "dataset" and not problems:  # the index, recomputed from the (intact) shards
+        path = dataset_index_path(profile)
+        try:
+            same = path.read_text(encoding="utf-8") == dataset_index(profile)
+        except (OSError, UnicodeDecodeError):
+            same = False
+        summary["files"] += 1
+        if not same:
+            problems.append(f"{path}: {'missing' if not path.exists() else 'differs from what its shards give'}; {hint}")
+    return problems, summary

@@ -150,6 +150,15 @@ def cmd_run(args) -> int:
     from pipeline.resources import HMSProfile
 
     profile = load_profile(args.profile)  # validate before any work starts
+    if args.device:
+        profile = profile.on_device(args.device)
+    if profile.training.device == "cuda":  # no GPU: refused here, before the generation stages run
+        import torch
+
+        if not torch.cuda.is_available():
+            asked = "--device cuda" if args.device else f"{profile.source}: training.device: cuda"
+            raise ConfigError(f"{asked}: torch {torch.__version__} sees no CUDA device (torch.cuda.is_available() "
+                              "is False); use cpu, or install a CUDA build of torch on a machine with a GPU")
     out_dir = profile_dir(profile.name)
     if args.select is not None:
         from dagster import AssetSelection
@@ -177,7 +186,7 @@ def cmd_run(args) -> int:
     run_defs = Definitions(
         jobs=[define_asset_job(name=job_name, selection=selection)],
         assets=[*ALL_ASSETS, *ALL_CHECKS],
-        resources={"hms": HMSProfile(profile=profile.source)},
+        resources={"hms": HMSProfile(profile=profile.source, device=args.device or "")},
         loggers={"console": _console_logger()},
     )
     _dagster_home(profile.name)  # a bad HMS_DAGSTER_HOME stops here, before anything is written
@@ -583,6 +592,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-progress", action="store_true", help="no progress bars (log lines only)")
     r.add_argument("--wait", action="store_true",
                    help="if another hms run of the profile is running, wait for it (default: refuse)")
+    r.add_argument("--device", choices=("cpu", "cuda"), default=None,
+                   help="train and evaluate the models on this device (default: the profile's training.device, cpu)")
     r.set_defaults(fn=cmd_run)
 
     d = sub.add_parser("dev", help="start the Dagster UI (127.0.0.1) on the profile's instance")

@@ -18,5 +18,9 @@ class HMSProfile(ConfigurableResource):
 
     profile: str = Field(default_factory=default_profile, description="profile name (ci, quick, paper) or YAML path")
 
+    device: str = Field(default="", description="cpu or cuda: overrides the profile's training.device "
+                        "(empty: the profile's own)")
+
     def load(self) -> Profile:
-        return load_profile(self.profile)
+        profile = load_profile(self.profile)
+        return profile.on_device(self.device) if self.device else profile

@@ -43,9 +43,13 @@ def _mtimes(profile, stage, skip):
             and p.name not in ("library.json", "library.digest", "index.json")}
 
 
+#: (stage, damage, which file of the last shard): every stage with each of the three damages
 CASES = [("objects", "truncate", "material_0.png"), ("objects", "delete", "collision.obj"),
-         ("layouts", "flip", "shard-"), ("placements", "delete", "shard-"), ("placements", "flip", "shard-"),
+         ("objects", "flip", "visual.obj"), ("objects", "truncate", ".mtl"),
+         ("layouts", "flip", "shard-"), ("layouts", "truncate", "shard-"), ("layouts", "delete", "shard-"),
+         ("placements", "delete", "shard-"), ("placements", "flip", "shard-"), ("placements", "truncate", "shard-"),
          ("renders", "flip", ".npz"), ("renders", "truncate", ".png"), ("renders", "delete", ".npz"),
+         ("renders", "flip", "shard-"),
          ("dataset", "truncate", "_0"), ("dataset", "flip", "shard-"), ("dataset", "delete", "_0")]
 
 
@@ -70,6 +74,24 @@ def test_a_damaged_file_is_found_and_a_plain_rerun_regenerates_only_its_shard(ci
     assert _mtimes(ci_profile, stage, skip) == before  # nothing else redone
 
 
+@pytest.mark.parametrize("how", ["truncate", "flip", "delete"])
+def test_a_damaged_dataset_index_is_found_and_rewritten(ci_run, ci_profile, how):
+    """dataset/index.json is derived from the dataset shards (no shard owns it): the check
+    recomputes it, and a plain rerun writes it again, redoing no shard."""
+    from hms.generation import dataset_index_path
+
+    index = dataset_index_path(ci_profile)
+    original = index.read_bytes()
+    before = _mtimes(ci_profile, "dataset", {index})
+    _damage(index, how)
+    problems, _ = check_files(ci_profile, "dataset")
+    assert len(problems) == 1 and str(index) in problems[0], problems
+    assert ("missing" if how == "delete" else "differs from what its shards give") in problems[0]
+    build_split(ci_profile)
+    assert index.read_bytes() == original and not check_files(ci_profile, "dataset")[0]
+    assert _mtimes(ci_profile, "dataset", {index}) == before
+
+
 def test_a_missing_record_is_reported_and_its_shard_redone(ci_run, ci_profile):
     out = _outputs(ci_profile, "layouts")[0]
     good = out.read_bytes()
@@ -91,6 +113,40 @@ def test_a_changed_library_file_is_found(ci_run, ci_profile):
         assert any("library.json" in p for p in library_file_problems(ci_profile))
     finally:
         lib.write_bytes(good)
+    assert not library_file_problems(ci_profile)
+
+
+def test_library_files_outside_the_shards_are_checked_against_the_stamp(ci_run, ci_profile):
+    """library.json and the contact sheets belong to no shard: library.digest records their
+    sha256. A valid but different library.json is found and a plain rerun writes it again; a
+    corrupt or missing sheet is named."""
+    import json
+
+    from hms.objects.build import _stamp, library_dir
+
+    root = library_dir(ci_profile)
+    lib, stamp = root / "library.json", root / "library.digest"
+    good, good_stamp = lib.read_bytes(), stamp.read_text()
+    lib.write_text(json.dumps(json.loads(good)))  # the same library, other bytes
+    problems = library_file_problems(ci_profile)
+    assert len(problems) == 1 and f"{lib} differs from the library that was built" in problems[0], problems
+    build_library(ci_profile)  # a plain rerun
+    assert lib.read_bytes() == good and stamp.read_text() == good_stamp and not library_file_problems(ci_profile)
+    sheet = root / "sheets" / "cups.png"  # ci's procedural library has no sheets: one as an import writes it
+    sheet.parent.mkdir()
+    try:
+        sheet.write_bytes(b"\x89PNG fake sheet")
+        stamp.write_text(_stamp(good_stamp.split(f"|{lib.name}=")[0], root))
+        assert not library_file_problems(ci_profile)
+        sheet.write_bytes(b"\x89PNG fake sheeT")
+        assert [p for p in library_file_problems(ci_profile)] == [f"{sheet} is corrupt (sha256 differs from library.digest)"]
+        sheet.unlink()
+        assert library_file_problems(ci_profile) == [f"{sheet} is missing"]
+    finally:
+        import shutil
+
+        shutil.rmtree(sheet.parent, ignore_errors=True)
+        stamp.write_text(good_stamp)
     assert not library_file_problems(ci_profile)
 
 

@@ -3,9 +3,6 @@ order in which a process renders shelves (issue 9 item 1)."""
 
 from __future__ import annotations
 
-import hashlib
-import json
-
 import numpy as np
 import yaml
 
@@ -43,41 +40,29 @@ def _run(tmp_path, monkeypatch, gps, workers):
     return profile, d / "runs" / "ci_det"
 
 
-def _contents(profile, root):
-    """Every file under the stage folders by path and sha256 (stats and Dagster storage aside);
-    shard files (grouped differently by shard size) by their houses, one entry per house."""
-    from hms.scene_graph import dumps, read_houses, to_jsonable
-
-    out = {}
-    for p in sorted(root.rglob("*")):
-        rel = p.relative_to(root).as_posix()
-        if not p.is_file() or p.name.endswith(".stats.json") or p.name.endswith(".files.json"):
-            continue
-        if p.name.startswith("shard-"):
-            where = p.parent.relative_to(root).as_posix()
-            if where.startswith("dataset/"):  # a dataset shard: its houses' index rows
-                for row in json.loads(p.read_text())["houses"]:
-                    out[f"{where}/row:{row['house']}"] = json.dumps(row, sort_keys=True)
-            else:
-                for h in read_houses(p)[1]:
-                    out[f"{where}/house:{h.id}"] = hashlib.sha256(dumps(to_jsonable(h)).encode()).hexdigest()
-            continue
-        out[rel] = hashlib.sha256(p.read_bytes()).hexdigest()
-    return out
-
-
 def test_outputs_do_not_depend_on_shard_size_or_workers(tmp_path, monkeypatch):
     """45 houses at 2 houses a shard (23 shards a stage), 2 workers, against 3 a shard, 1 worker."""
     from hms.generation import STAGE_SHARDS
 
+    from hms.contents import differences, sharding_free_contents
+
     pa, ra = _run(tmp_path, monkeypatch, 2, 2)
-    assert all(len(STAGE_SHARDS[s](pa)) >= 15 for s in STAGE_SHARDS)
-    a = _contents(pa, ra)
+    assert all(len(STAGE_SHARDS[s](pa)) >= 15 for s in STAGE_SHARDS)  # 23 a stage
+    a = sharding_free_contents(ra)
     pb, rb = _run(tmp_path, monkeypatch, 3, 1)
-    b = _contents(pb, rb)
+    assert all(len(STAGE_SHARDS[s](pb)) >= 15 for s in STAGE_SHARDS)  # 15 a stage
+    b = sharding_free_contents(rb)
     assert len(a) > 900 and sum(k.endswith(".npz") for k in a) > 100
-    assert a.keys() == b.keys()
-    assert [k for k in a if a[k] != b[k]] == []
+    assert differences(a, b) == []
+    # and the comparison sees a change: one colour level in one render, one house of one shard
+    npz = sorted((rb / "renders").rglob("*.npz"))[7]
+    raw = bytearray(npz.read_bytes())
+    raw[len(raw) // 2] ^= 1
+    npz.write_bytes(bytes(raw))
+    shard = sorted((rb / "placements" / "train").glob("shard-*.json"))[1]
+    shard.write_text(shard.read_text().replace('"scale":', '"scale":1', 1))  # one object ten times larger
+    changed = differences(a, sharding_free_contents(rb))
+    assert npz.relative_to(rb).as_posix() in changed and any(k.startswith("placements/train/house:") for k in changed)
 
 
 def test_cached_layers_do_not_depend_on_what_the_process_rendered_before(ci_run, ci_profile, ci_library):

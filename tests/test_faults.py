@@ -79,6 +79,10 @@ def test_temporaries_of_an_interrupted_run_are_removed_at_the_stage_start(ci_run
     assert not list(root.rglob("*.tmp")) and not list(root.rglob(".proc_*"))
 
 
+def _shard_files(folder):
+    return [p for p in folder.rglob("shard-*.json") if not p.name.endswith((".files.json", ".stats.json"))]
+
+
 def _wait_and_kill(proc, ready, timeout=240.0):
     """Kill the whole process group of ``proc`` (kill -9) as soon as ``ready()``; False if the run
     ended first."""
@@ -127,7 +131,8 @@ def test_kill_9_at_three_points_then_a_rerun_gives_the_bytes_of_an_uninterrupted
 
     points = {  # the object import with a model half written, the physics, the renders mid-shelf
         "objects": lambda: any((root / "objects" / "procedural").glob(".proc_*")),
-        "physics": lambda: any((root / "placements").rglob("shard-*.json")),
+        # some placement shards done, not all (ci: 3): the kill lands inside the physics stage
+        "physics": lambda: 0 < len(_shard_files(root / "placements")) < 3,
         "renders": lambda: any((root / "renders").rglob(".*.tmp")) or len(list((root / "renders").rglob("*.npz"))) > 40,
     }
     killed, left = 0, []

@@ -107,14 +107,40 @@ def test_bad_profile_value_is_refused_naming_the_key(profile_file, case):
     assert str(path) in str(e.value)
 
 
-@pytest.mark.parametrize("case", ["zero_test_houses", "infinite_timestep", "bool_seed", "held_out_every_model",
-                                  "too_many_workers"])
+@pytest.mark.parametrize("case", sorted(PROFILE_CASES))
 def test_hms_run_refuses_a_bad_profile_and_writes_nothing(profile_file, empty_runs, capsys, case):
     edit, message = PROFILE_CASES[case]
     path = profile_file(edit=edit)
     assert main(["run", "--profile", str(path), "--no-progress"]) == 2
     _one_error(capsys.readouterr().err, re.escape(str(path)), message)
     assert _written(empty_runs) == []
+
+
+@pytest.mark.parametrize("how", ["option", "profile"])
+def test_cuda_without_a_gpu_is_refused_before_any_work(profile_file, empty_runs, capsys, monkeypatch, how):
+    import torch
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    if how == "option":
+        argv, needle = ["--profile", str(profile_file()), "--device", "cuda"], r"--device cuda: .*no CUDA device"
+    else:
+        path = profile_file(edit=_set("training", device="cuda"))
+        argv, needle = ["--profile", str(path)], re.escape(str(path)) + r": training\.device: cuda: .*no CUDA device"
+    assert main(["run", *argv, "--no-progress"]) == 2
+    _one_error(capsys.readouterr().err, needle, r"use cpu")
+    assert _written(empty_runs) == []
+
+
+def test_device_option_overrides_the_profiles_device(profile_file):
+    from pipeline.resources import HMSProfile
+
+    path = str(profile_file())
+    assert HMSProfile(profile=path).load().training.device == "cpu"
+    on_gpu = HMSProfile(profile=path, device="cuda").load()
+    assert on_gpu.training.device == "cuda" and on_gpu.source == path
+    assert on_gpu.digest("training") != load_profile(path).digest("training")  # the models train again
+    with pytest.raises(ConfigError, match=r"--device 'tpu': expected cpu or cuda"):
+        HMSProfile(profile=path, device="tpu").load()
 
 
 def test_shipped_profiles_keep_their_values_under_the_strict_schema():
@@ -147,14 +173,17 @@ def test_duplicate_key_is_refused_with_its_line(tmp_path, empty_runs, capsys, ex
     assert _written(empty_runs) == []
 
 
-def test_duplicate_nested_key_is_refused(tmp_path):
+def test_duplicate_nested_key_is_refused(tmp_path, empty_runs, capsys):
     path = tmp_path / "ci.yaml"
     path.write_text(_ci_text().replace("  train_graphs: 4\n", "  train_graphs: 4\n  train_graphs: 40\n"))
     with pytest.raises(ConfigError, match=r"key 'train_graphs' is given twice"):
         load_profile(path)
+    assert main(["run", "--profile", str(path)]) == 2
+    _one_error(capsys.readouterr().err, re.escape(str(path)), r"key 'train_graphs' is given twice.*keep one")
+    assert _written(empty_runs) == []
 
 
-def test_duplicate_key_in_a_priors_file_is_named(profile_file, tmp_path):
+def test_duplicate_key_in_a_priors_file_is_named(profile_file, tmp_path, empty_runs, capsys):
     """load_yaml serves the priors, containers and sources files too."""
     text = (REPO / "assets" / "priors" / "train.yaml").read_text()
     lines = text.splitlines(keepends=True)
@@ -164,6 +193,9 @@ def test_duplicate_key_in_a_priors_file_is_named(profile_file, tmp_path):
     path = profile_file(edit=_set("generation", priors_train=str(bad)))
     with pytest.raises(ConfigError, match=rf"{re.escape(str(bad))}: line {i + 2}: key 'absent_prob' is given twice"):
         load_profile(path)
+    assert main(["run", "--profile", str(path)]) == 2
+    _one_error(capsys.readouterr().err, re.escape(str(bad)), r"key 'absent_prob' is given twice")
+    assert _written(empty_runs) == []
 
 
 def test_yaml_merge_keys_are_not_duplicates(tmp_path):
@@ -180,7 +212,8 @@ def test_non_utf8_profile_is_named(tmp_path, empty_runs, capsys):
     with pytest.raises(ConfigError, match=rf"{re.escape(str(path))}: line 3: not UTF-8 text \(byte 0xe9\); save the file as UTF-8"):
         load_profile(path)
     assert main(["run", "--profile", str(path)]) == 2
-    _one_error(capsys.readouterr().err, re.escape(str(path)), "not UTF-8")
+    _one_error(capsys.readouterr().err, re.escape(str(path)), "not UTF-8.*save the file as UTF-8")
+    assert _written(empty_runs) == []
 
 
 @pytest.fixture

@@ -97,22 +97,53 @@ def test_features_follow_the_scene_graph(data, dataset_dir):
         assert g.place_keys[s].split("/")[-1] in {sh.id for _, sh in h.shelves() if any(o.id == t for o in sh.objects)}
 
 
+def _blocks(variant: str) -> list[tuple[str, int]]:
+    """The blocks of an object's input row, in order: (name, width); crop: the CNN head's 256."""
+    return {"hms": [("text", 50), ("bbox", 4), ("crop", 256)], "no_message_passing": [("text", 50), ("bbox", 4), ("crop", 256)],
+            "no_object_label": [("bbox", 4), ("crop", 256)], "no_object_image": [("text", 50), ("bbox", 4)],
+            "context_vector": [("bbox", 4), ("sim", 1)]}[variant]
+
+
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_every_object_has_its_own_features(data, variant):
     """The authors' code gave every object on a shelf the same vector in the no-image and
-    context-vector variants: each object's input row must be its own."""
+    context-vector variants: each block of each object's input row must come from that object
+    (its label's vector, its box, its crop through the CNN, its label's similarity to the
+    target), so objects that differ in a source differ in that block."""
+    torch.manual_seed(0)
     model = HMSModel(ModelConfig(variant=variant)).eval()
     samples = [full_graph(g, i, g.candidate_targets[0]) for i, g in enumerate(data.train)]
     b = collate(data.train, samples, model.crops)
     with torch.no_grad():
         x = model.object_inputs(b)
-    for shelf in torch.unique(b.obj_shelf):
-        rows = x[b.obj_shelf == shelf]
-        assert len(torch.unique(rows, dim=0)) == len(rows), f"{variant}: objects of a shelf share a feature row"
-    # and the row is the object's: its own box is in it, in every variant
-    np.testing.assert_allclose(b.obj_bbox.numpy(), np.concatenate([g.obj_bbox for g in data.train]))
-    off = 0 if variant in ("no_object_label", "context_vector") else 50
-    np.testing.assert_allclose(x[:, off : off + 4].numpy(), b.obj_bbox.numpy())
+        crop_codes = (model.crop_encoder(crops=b.obj_crops, features=b.obj_pooled)
+                      if model.crop_encoder is not None else None)
+    blocks = _blocks(variant)
+    assert x.shape[1] == sum(w for _, w in blocks)
+    expected = {"text": b.obj_text, "bbox": b.obj_bbox, "crop": crop_codes,
+                "sim": b.obj_target_sim.unsqueeze(1)}
+    # what each block is computed from, object by object, straight from the featuriser's output
+    sources = {"text": torch.from_numpy(np.concatenate([g.obj_text for g in data.train])),
+               "bbox": torch.from_numpy(np.concatenate([g.obj_bbox for g in data.train])),
+               "crop": b.obj_crops.flatten(1) if b.obj_crops is not None else None,
+               "sim": torch.stack([torch.nn.functional.cosine_similarity(b.obj_text[k], b.target_text[b.obj_graph[k]], 0)
+                                   for k in range(len(b.obj_text))]).unsqueeze(1)}
+    off, checked = 0, 0
+    for name, width in blocks:
+        got = x[:, off : off + width]
+        off += width
+        np.testing.assert_allclose(got.numpy(), expected[name].numpy(), rtol=1e-5, atol=1e-6, err_msg=f"{variant}: {name}")
+        if name != "crop":  # the crop block is the CNN's code of the crop: compared per shelf below
+            np.testing.assert_allclose(expected[name].numpy(), sources[name].numpy(), rtol=1e-5, atol=1e-6,
+                                       err_msg=f"{variant}: {name} is not the object's own")
+        for shelf in torch.unique(b.obj_shelf):
+            on = b.obj_shelf == shelf
+            n_sources = len(torch.unique(sources[name][on], dim=0))
+            # at least as many distinct values as distinct sources (more: the last bit of a batched
+            # cosine can differ between equal labels); fewer: objects share a value
+            assert len(torch.unique(got[on], dim=0)) >= n_sources, f"{variant}: objects of a shelf share their {name}"
+            checked += n_sources > 1
+    assert checked > 0, "no shelf with two objects that differ"
 
 
 def test_object_crop_after_removals(dataset_dir, ci_profile):
@@ -186,13 +217,13 @@ def _tiny(data, graphs=2, targets=1):
     return replace(data, train=train)
 
 
-def test_tiny_model_overfits_tiny_dataset(data, tmp_path):
-    """The whole training path (sampler, batches, message passing, both heads, Adam) can fit a
-    tiny dataset. The context-vector variant: no CNN, so 600 steps take ~3 s (the CNN path is
-    held by the batched == loop and determinism tests). lr 1e-3: at 2-3e-3 the paper's
+@pytest.mark.parametrize("variant", ["context_vector", "hms"])
+def test_tiny_model_overfits_tiny_dataset(data, tmp_path, variant):
+    """The whole training path (sampler, batches, message passing, both heads, Adam; for HMS the
+    crops through the small CNN too) can fit a tiny dataset. lr 1e-3: at 2-3e-3 the paper's
     ReLU-after-every-layer nets sometimes collapse (dead units, loss stuck near 0.7)."""
     tiny = _tiny(data)
-    cfg = ModelConfig(variant="context_vector")
+    cfg = ModelConfig(variant=variant)
     tc = TrainConfig(epochs=1, batches_per_epoch=600, graphs_per_batch=2, lr=1e-3, seed=0, volume_jitter=0.0)
     r = train_model(tiny, cfg, tc, tmp_path / "tiny.pt", evaluate=False)
     chance = 2 * np.log(2)  # two BCE terms at p = 0.5

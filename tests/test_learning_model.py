@@ -104,7 +104,7 @@ def reference_logits(model: HMSModel, g: GraphFeatures) -> tuple[dict[int, float
     return place_out, obj_out
 
 
-@pytest.mark.parametrize("variant", ["hms", "no_message_passing", "no_object_label", "context_vector"])
+@pytest.mark.parametrize("variant", VARIANTS)
 def test_batched_forward_equals_per_graph_loop(variant):
     torch.manual_seed(0)
     rng = np.random.default_rng(1)
@@ -140,6 +140,26 @@ def test_shapes_every_variant(variant):
     assert s.obj_logits.shape == (sum(g.n_objects for g in graphs),)
     (s.place_logits.sum() + s.obj_logits.sum()).backward()  # every variant's graph is differentiable
     assert model.place_embed[0].weight.grad is not None
+
+
+@pytest.mark.parametrize("backbone", ["small", "resnet18", "efficientnet_lite0"])
+def test_every_backbone_codes_crops_and_learns(backbone):
+    """Each backbone (the paper's ResNet-18 from scratch, EfficientNet-Lite0 with its ImageNet
+    weights, the small CNN) with the paper's 256-d head: one code per crop, gradients reaching
+    the backbone's first layer, and a whole HMS model built on it."""
+    from hms.learning.backbones import make_backbone
+
+    torch.manual_seed(0)
+    net = make_backbone(backbone, image_size=64, pretrained=backbone == "efficientnet_lite0")
+    x = torch.randn(3, 3, 64, 64)
+    feats = net(x)
+    assert feats.shape == (3, net.out_dim)
+    model = HMSModel(ModelConfig(backbone=backbone, image_size=64), pretrained=False).train()
+    codes = model.crop_encoder(crops=torch.randint(0, 256, (3, 64, 64, 3), dtype=torch.uint8))
+    assert codes.shape == (3, 256) and len(torch.unique(codes, dim=0)) == 3
+    codes.sum().backward()
+    first = next(p for p in model.crop_encoder.backbone.parameters())
+    assert first.grad is not None and first.grad.abs().sum() > 0
 
 
 def test_frozen_backbone_trains_only_the_head():

@@ -23,7 +23,7 @@ from hms.learning.train import train_variant
 tc = TrainConfig(epochs=4, batches_per_epoch=3, graphs_per_batch=2, seed=3, threads=1, volume_jitter=0.1)
 slow = float(sys.argv[3])
 train_variant(Path(sys.argv[1]), ModelConfig(), tc, Path(sys.argv[2]), None, Path(sys.argv[4]), evaluate=False,
-              progress=lambda s, n, m: time.sleep(slow))
+              progress=lambda s, n, m: (print(s, flush=True), time.sleep(slow)))  # prints each step done
 """
 
 
@@ -56,11 +56,14 @@ def test_kill_9_mid_training_resumes_to_the_same_weights(ci_run, runs_dir, tmp_p
     os.killpg(p.pid, signal.SIGKILL)
     p.wait(timeout=30)
     assert not ckpt.exists() and state.exists()
-    saved = torch.load(state, map_location="cpu", weights_only=False)
+    saved = torch.load(state, map_location="cpu", weights_only=True)  # plain values only, as train.py loads it
     assert 0 < saved["step"] < 12
 
     p = _train(dataset, ckpt, features)  # the rerun goes on from the saved epoch
-    assert p.wait(timeout=300) == 0, p.stderr.read()[-2000:]
+    out, err = p.communicate(timeout=300)
+    assert p.returncode == 0, err[-2000:]
+    steps = [int(s) for s in out.split()]
+    assert steps == list(range(saved["step"] + 1, 13)), steps  # resumed, not started over
     assert not state.exists()  # finished: the resume state is gone
     a, b = _weights(whole), _weights(ckpt)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)

@@ -203,7 +203,7 @@ def load_resume_state(path: Path, config: ModelConfig, tc: TrainConfig, info) ->
     if not path.exists():
         return None
     try:
-        saved = torch.load(path, map_location="cpu", weights_only=False)
+        saved = torch.load(path, map_location="cpu", weights_only=True)  # tensors and plain values only: never runs code
     except Exception:
         return None
     if not isinstance(saved, dict) or saved.get("format") != "hms-resume-1":

@@ -82,11 +82,18 @@ def build_library(profile: Profile, progress: Callable[[int, int], None] | None 
 
 
 def _stamp(digest: str, root: Path) -> str:
-    """The library's stamp: its inputs' digest and the digest of ``library.json`` as written."""
+    """The library's stamp: its inputs' digest, then ``<file>=<sha256>`` of ``library.json`` and
+    of every contact sheet (``sheets/<category>.png``) as written; those files belong to no
+    shard, so the stamp is their record."""
     from hms.shards import file_digest
 
-    lib = root / ObjectLibrary.FILE
-    return f"{digest}|{ObjectLibrary.FILE}={file_digest(lib) if lib.exists() else '-'}"
+    files = [ObjectLibrary.FILE, *sorted(f"sheets/{p.name}" for p in (root / "sheets").glob("*.png"))]
+    return "|".join([digest, *(f"{f}={file_digest(root / f) if (root / f).exists() else '-'}" for f in files)])
+
+
+def _stamped_files(stamp_text: str) -> dict[str, str]:
+    """``{file: sha256}`` recorded in a stamp."""
+    return dict(part.split("=", 1) for part in stamp_text.split("|") if "=" in part)
 
 
 def library_shard_outputs(profile: Profile, lib: ObjectLibrary) -> list[Path]:
@@ -106,10 +113,20 @@ def library_file_problems(profile: Profile, lib: ObjectLibrary | None = None, hi
         lib = lib or ObjectLibrary.load(root)
     except (OSError, ValueError, KeyError, TypeError):
         return [f"{root / ObjectLibrary.FILE} is missing or corrupt{tail}"]
+    from hms.shards import file_digest
+
     problems = []
     stamp = root / "library.digest"
-    if not stamp.exists() or not stamp.read_text().endswith(_stamp("", root)):
-        problems.append(f"{root / ObjectLibrary.FILE} differs from the library that was built{tail}")
+    recorded = _stamped_files(stamp.read_text()) if stamp.exists() else {}
+    if ObjectLibrary.FILE not in recorded:
+        problems.append(f"{stamp} is missing or corrupt{tail}")
+    for rel, sha in recorded.items():
+        path = root / rel
+        if not path.exists():
+            problems.append(f"{path} is missing{tail}")
+        elif file_digest(path) != sha:
+            problems.append(f"{path} differs from the library that was built{tail}" if rel == ObjectLibrary.FILE
+                            else f"{path} is corrupt (sha256 differs from {stamp.name}){tail}")
     for out in library_shard_outputs(profile, lib):
         problems += [f"{p}{tail}" for p in verify_record(out)]
     return problems
