@@ -1,6 +1,6 @@
 """Two generation runs of one profile with different worker counts and shard sizes: the same files?
 
-    python benchmarks/determinism.py --profile quick [--a 5,2] [--b 3,1] [--keep DIR]
+    python benchmarks/determinism.py --profile quick [--a 5,2] [--b 3,1] [--select "*dataset_split"] [--keep DIR]
 
 Each side is ``hms run --profile <copy> --select "*dataset_split"`` (object import, layouts,
 physics, renders, dataset: the generation half) from nothing, in its own temporary ``HMS_RUNS``
@@ -39,7 +39,7 @@ def side(spec: str) -> tuple[int, int]:
     return gps, workers
 
 
-def run_side(profile: str, gps: int, workers: int, where: Path) -> tuple[Path, float]:
+def run_side(profile: str, gps: int, workers: int, where: Path, select: str) -> tuple[Path, float]:
     from hms.config import profiles_dir
 
     data = yaml.safe_load((profiles_dir() / f"{profile}.yaml").read_text())
@@ -54,7 +54,7 @@ def run_side(profile: str, gps: int, workers: int, where: Path) -> tuple[Path, f
     env = {**os.environ, "HMS_RUNS": str(where / "runs"), "HMS_DAGSTER_HOME": str(home), "DAGSTER_HOME": str(home)}
     t0 = time.time()
     hms = Path(sys.executable).with_name("hms")
-    r = subprocess.run([str(hms), "run", "--profile", str(path), "--select", "*dataset_split", "--no-progress",
+    r = subprocess.run([str(hms), "run", "--profile", str(path), "--select", select, "--no-progress",
                         "--log-level", "WARNING"], cwd=ROOT, env=env)
     if r.returncode:
         sys.exit(f"hms run ({gps} houses a shard, {workers} workers) failed with exit {r.returncode}")
@@ -66,6 +66,8 @@ def main() -> None:
     ap.add_argument("--profile", default="quick")
     ap.add_argument("--a", type=side, default=(5, 2), help="graphs_per_shard,workers of the first run (default 5,2)")
     ap.add_argument("--b", type=side, default=(3, 1), help="graphs_per_shard,workers of the second run (default 3,1)")
+    ap.add_argument("--select", default="*dataset_split",
+                    help="what each side materialises (default: the generation half, *dataset_split)")
     ap.add_argument("--keep", type=Path, default=None, help="keep both runs in this folder (default: removed)")
     args = ap.parse_args()
 
@@ -77,10 +79,15 @@ def main() -> None:
     try:
         results = []
         for label, (gps, workers) in (("a", args.a), ("b", args.b)):
-            root, seconds = run_side(args.profile, gps, workers, base / label)
+            root, seconds = run_side(args.profile, gps, workers, base / label, args.select)
             os.environ["HMS_RUNS"] = str(root.parent)
             profile = load_profile(base / label / "profile" / f"{args.profile}.yaml")
-            shards = {s: len(STAGE_SHARDS[s](profile)) for s in STAGE_SHARDS}
+            shards = {}
+            for s in STAGE_SHARDS:
+                try:
+                    shards[s] = len(STAGE_SHARDS[s](profile))
+                except FileNotFoundError:  # a stage the selection left out
+                    pass
             results.append((gps, workers, seconds, shards, sharding_free_contents(root)))
         (ga, wa, sa, sha, a), (gb, wb, sb, shb, b) = results
         diff = differences(a, b)

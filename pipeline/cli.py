@@ -93,6 +93,9 @@ def failure_summary(err) -> tuple[str, bool]:
     while err is not None:
         chain.append(err)
         err = err.cause
+    if any(c.cls_name in ("DagsterExecutionInterruptedError", "KeyboardInterrupt") for c in chain):
+        return ("interrupted (Ctrl-C or a signal); rerun the same command to go on: finished shards, models "
+                "and epochs are kept"), False
     useful = [c for c in chain if c.cls_name not in _WRAPPERS and not c.cls_name.startswith("Dagster")] or chain
     root = useful[-1]
     first = (root.message.strip().splitlines() or [root.cls_name])[0]
@@ -593,7 +596,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--wait", action="store_true",
                    help="if another hms run of the profile is running, wait for it (default: refuse)")
     r.add_argument("--device", choices=("cpu", "cuda"), default=None,
-                   help="train and evaluate the models on this device (default: the profile's training.device, cpu)")
+                   help="train the models on this device (default: the profile's training.device, cpu); "
+                   "the search runs on the CPU")
     r.set_defaults(fn=cmd_run)
 
     d = sub.add_parser("dev", help="start the Dagster UI (127.0.0.1) on the profile's instance")

@@ -600,6 +600,9 @@ STEP = ("DagsterExecutionStepExecutionError", 'dagster._core.errors.DagsterExecu
     (("PermissionError", "PermissionError: [Errno 13] Permission denied: '/r/ci/a.json'\n"), "/r/ci/a.json: Permission denied", True),
     (("KeyError", "KeyError: 'id'\n"), "KeyError: 'id'", False),  # a bug, not an input: exit 1
     (("ZeroDivisionError", "ZeroDivisionError: division by zero\n"), "ZeroDivisionError: division by zero", False),
+    (("DagsterExecutionInterruptedError", "dagster._core.errors.DagsterExecutionInterruptedError\n"),
+     "interrupted (Ctrl-C or a signal); rerun the same command to go on: finished shards, models and epochs are kept",
+     False),  # Ctrl-C: no class name as the message
 ])
 def test_failure_summary_is_the_root_cause_in_one_line(root, line, user_fixes):
     assert failure_summary(_error_chain(STEP, root)) == (line, user_fixes)
