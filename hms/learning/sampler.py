@@ -119,7 +119,8 @@ class Sampler:
 
     def state(self) -> dict:
         """Everything the next batches depend on (its generator and the pass's remaining order)."""
-        return {"rng": self.rng.bit_generator.state, "order": [int(i) for i in self._order]}  # plain ints: loadable with weights_only
+        # plain ints, so that the resume state loads with torch.load(weights_only=True)
+        return {"rng": self.rng.bit_generator.state, "order": [int(i) for i in self._order]}
 
     def restore(self, state: dict) -> None:
         self.rng.bit_generator.state = state["rng"]
