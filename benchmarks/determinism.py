@@ -7,7 +7,7 @@ physics, renders, dataset: the generation half) from nothing, in its own tempora
 and Dagster instance, never the repository's ``runs/``. ``--a``/``--b`` are
 ``graphs_per_shard,workers`` of each side (workers 1 runs the shards in the ``hms run``
 process itself, 2 in a pool of two spawned processes). The profile copy keeps the profile's
-name (the name is in no file's bytes but the folder's), only those two keys change.
+name (it is written into files, e.g. ``dataset/index.json``); only those two keys change.
 
 The comparison is ``hms.contents.sharding_free_contents``: every file by sha256, shard files by
 their houses. Prints the shard counts, the number of entries compared, the wall time of each

@@ -3,7 +3,6 @@ order in which a process renders shelves (issue 9 item 1)."""
 
 from __future__ import annotations
 
-import numpy as np
 import yaml
 
 from hms.paths import assets_dir
