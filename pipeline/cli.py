@@ -596,8 +596,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--wait", action="store_true",
                    help="if another hms run of the profile is running, wait for it (default: refuse)")
     r.add_argument("--device", choices=("cpu", "cuda"), default=None,
-                   help="train the models on this device (default: the profile's training.device, cpu); "
-                   "the search runs on the CPU")
+                   help="train the models and score Table I on this device (default: the profile's training.device, "
+                   "cpu); the search runs on the CPU")
     r.set_defaults(fn=cmd_run)
 
     d = sub.add_parser("dev", help="start the Dagster UI (127.0.0.1) on the profile's instance")
