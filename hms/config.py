@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 from pathlib import Path
 from typing import Annotated, Literal, get_args, get_origin
 
@@ -236,8 +237,9 @@ class TrainingConfig(_Strict):
     schedule: Literal["paper", "quick", "ci"] = "quick"
     #: cpu, or cuda (refused with a clear error where no GPU is present)
     device: Literal["cpu", "cuda"] = "cpu"
-    #: torch threads while training (0: torch's default)
-    threads: Annotated[int, Field(ge=0, le=64)] = 0
+    #: torch intra-op threads while training: 1 (the default) is bit-reproducible whatever else the
+    #: machine does; 0 takes torch's default (one per core), faster on an idle machine, not reproducible
+    threads: Annotated[int, Field(ge=0, le=64)] = 1
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
     #: name -> model; every one is trained and gets a Table I row
     models: dict[str, ModelSpec] = Field(default_factory=_default_models)
@@ -293,12 +295,20 @@ class SearchConfig(_Strict):
             raise ValueError(f"object_policies: unknown {bad}; choose from {', '.join(names.OBJECT_POLICIES)}")
         import re
 
-        for p in self.log_pairs or []:
-            if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]* x [A-Za-z0-9][A-Za-z0-9_-]*", p):
-                raise ValueError(f"log_pairs: {p!r} is not 'row x column' (e.g. 'hms x hms')")
         for c in self.container_policies:
             if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]*", c):
                 raise ValueError(f"container_policies: {c!r} is not a plain name")
+        for p in self.log_pairs or []:
+            if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]* x [A-Za-z0-9][A-Za-z0-9_-]*", p):
+                raise ValueError(f"log_pairs: {p!r} is not 'row x column' (e.g. 'hms x hms')")
+            row, col = p.split(" x ")
+            if row not in self.container_policies or col not in self.object_policies:
+                what = (f"no row {row!r}" if row not in self.container_policies else "") + \
+                       (" and " if row not in self.container_policies and col not in self.object_policies else "") + \
+                       (f"no column {col!r}" if col not in self.object_policies else "")
+                raise ValueError(f"log_pairs: {p!r} is not a pair this profile runs ({what}): a pair is 'row x column', "
+                                 f"the row one of search.container_policies ({', '.join(self.container_policies)}), "
+                                 f"the column one of search.object_policies ({', '.join(self.object_policies)})")
         return self
 
 
@@ -398,7 +408,8 @@ def available_profiles() -> list[str]:
 
 
 def _format_validation(err: ValidationError, path: Path) -> str:
-    lines = [f"invalid profile {path}:"]
+    """One line: ``invalid profile <file>: <key>: <problem and fix>``, problems joined by ``; ``."""
+    problems = []
     for e in err.errors():
         key = ".".join(str(x) for x in e["loc"]) or "(top level)"
         msg, given = e["msg"], e.get("input")
@@ -411,14 +422,17 @@ def _format_validation(err: ValidationError, path: Path) -> str:
         elif e["type"] == "value_error":
             msg = msg.removeprefix("Value error, ")
             if not e["loc"]:  # a check across keys: its message names them
-                lines.append(f"  {msg}")
+                problems.append(msg)
                 continue
+            named = re.match(r"([a-z_][a-z0-9_]*): (.*)", msg, re.S)  # a section's check naming its key
+            if named:
+                key, msg = f"{key}.{named.group(1)}", named.group(2)
         elif e["type"] == "int_from_float":
             msg = f"{msg}, got {given}"
         elif given is not None and not isinstance(given, (dict, list, tuple)) and e["type"] != "missing":
             msg = f"{msg} (got {given!r})"
-        lines.append(f"  {key}: {msg}")
-    return "\n".join(lines)
+        problems.append(f"{key}: {msg}")
+    return f"invalid profile {path}: " + "; ".join(re.sub(r"\s*\n\s*", " ", p) for p in problems)
 
 
 class _DuplicateKeyError(yaml.YAMLError):
@@ -465,8 +479,12 @@ def load_yaml(path: Path) -> dict:
         data = yaml.load(text, Loader=_UniqueKeyLoader)
     except _DuplicateKeyError as e:
         raise ConfigError(f"{path}: {e}") from None
-    except yaml.YAMLError as e:
-        raise ConfigError(f"cannot parse {path}: {e}") from None
+    except yaml.YAMLError as e:  # PyYAML's text spans several lines: the line, column and problem in one
+        mark = getattr(e, "problem_mark", None) or getattr(e, "context_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        what = " ".join(x for x in (getattr(e, "problem", None), getattr(e, "context", None)) if x) or str(e)
+        what = re.sub(r"\s*\n\s*", " ", what)
+        raise ConfigError(f"cannot parse {path}: {where}{what} (fix the YAML syntax there)") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
     return data
@@ -488,7 +506,8 @@ def load_profile(name_or_path: str | Path) -> Profile:
     except ValidationError as e:
         raise ConfigError(_format_validation(e, path)) from None
     if profile.name != path.stem:
-        raise ConfigError(f"invalid profile {path}:\n  name: {profile.name!r} must match the file name {path.stem!r}")
+        raise ConfigError(f"invalid profile {path}: name: {profile.name!r} must match the file name {path.stem!r} "
+                          f"(set name: {path.stem}, or rename the file {profile.name}.yaml)")
     profile._source = str(path.resolve())
     # Cross-file checks (priors, containers, categories) so that errors surface before work.
     from hms.priors import load_priors
@@ -501,12 +520,13 @@ def load_profile(name_or_path: str | Path) -> Profile:
 
     unknown = sorted(set(profile.generation.stackable_categories) - set(load_categories()))
     if unknown:
-        raise ConfigError(f"invalid profile {path}:\n  generation.stackable_categories: unknown categor(y/ies) {unknown}")
+        raise ConfigError(f"invalid profile {path}: generation.stackable_categories: unknown categor(y/ies) {unknown}; "
+                          f"choose from the categories of assets/categories.yaml ({', '.join(sorted(load_categories()))})")
     from hms.learning.config import model_config_of
 
     for name, spec in profile.training.models.items():
         try:
             model_config_of(spec)
         except ConfigError as e:  # "model.backbone: unknown value ..." -> the profile's key
-            raise ConfigError(f"invalid profile {path}:\n  training.models.{name}.{str(e).removeprefix('model.')}") from None
+            raise ConfigError(f"invalid profile {path}: training.models.{name}.{str(e).removeprefix('model.')}") from None
     return profile

@@ -12,6 +12,10 @@ differently. The comparison therefore takes:
   files and its seconds), nor Dagster's storage or the training and search stages.
 
 Used by ``tests/test_determinism.py`` and ``benchmarks/determinism.py``.
+
+Two runs with the same sharding compare whole (:func:`run_contents`): every file of
+``runs/<profile>/``, training and search included, byte for byte, except the few whose bytes
+vary by their nature (:data:`INHERENTLY_VARYING`, each with its reason).
 """
 
 from __future__ import annotations
@@ -50,3 +54,30 @@ def sharding_free_contents(profile_root: Path, folders: tuple[str, ...] = GENERA
 def differences(a: dict[str, str], b: dict[str, str]) -> list[str]:
     """Entries missing on one side or different, sorted."""
     return sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
+
+
+#: the files of a whole run (``runs/<profile>/``) whose bytes differ between two runs of the same
+#: profile and seed by their nature, and why; every other file has the same bytes (docs/DATA.md)
+INHERENTLY_VARYING: dict[str, str] = {
+    "dagster/*": "Dagster's own instance: run ids, event logs and their timestamps",
+    "mlflow/*": "MLflow's store: run ids, start and end times, a timestamp per logged metric",
+    "*.stats.json": "the timings of a shard or a model (and a model's MLflow run id), kept apart for that reason",
+    ".hms-run.lock": "the process id of the run that holds it",
+    ".home/*": "the tools' own caches and settings (matplotlib's font list: paths and times), kept inside runs/ "
+               "rather than in the user's home",
+    "search/episodes/*.rrd": "Rerun gives every chunk a time-based random id; the MCAP beside it is the "
+                             "reproducible record of the same episode",
+    "search/shard-*.files.json": "lists the sha256 of its shard's Rerun recordings (the line above)",
+}
+
+
+def run_contents(profile_root: Path) -> dict[str, str]:
+    """``{relative path: sha256}`` of every file of a whole run but the inherently varying ones."""
+    from fnmatch import fnmatch
+
+    out = {}
+    for p in sorted(Path(profile_root).rglob("*")):
+        rel = p.relative_to(profile_root).as_posix()
+        if p.is_file() and not any(fnmatch(rel, pat) for pat in INHERENTLY_VARYING):
+            out[rel] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return out

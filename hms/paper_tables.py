@@ -12,6 +12,7 @@ from pathlib import Path
 
 from hms.config import Profile
 from hms.io import atomic_write_text
+from hms.shards import write_record
 
 
 def regenerate_tables(profile: Profile) -> tuple[str, str, dict[str, Path]]:
@@ -31,4 +32,5 @@ def regenerate_tables(profile: Profile) -> tuple[str, str, dict[str, Path]]:
                             "## Table II: mean actions to find the target\n\n" + md2 + "\n\n"
                             "Figure 4: `figure4.png` beside this file; Figure 5 examples: `../search/figures/`.\n")
     paths["tables"] = both
+    write_record(both, [], "", "tables/tables")  # tables/tables.files.json
     return md1, md2, paths

@@ -106,16 +106,38 @@ def record_path(output: Path) -> Path:
     return output.with_name(output.stem + ".files.json")
 
 
-def _write_record(shard: "Shard", files) -> None:
+def write_record(output: Path, files, input_digest: str, name: str) -> Path:
+    """Record every file of ``files`` (and ``output``) with its sha256 in ``record_path(output)``,
+    under ``name`` and the ``input_digest`` they were made from. The record is written last: a
+    kill before it leaves no record, and the files count as unwritten."""
     from hms.io import atomic_write_text
 
-    base = shard.output.parent
+    output = Path(output)
+    base = output.parent
     listed = {}
-    for f in sorted({Path(f) for f in files} | {shard.output}):
+    for f in sorted({Path(f) for f in files} | {output}):
         rel = Path(os.path.relpath(Path(f).resolve(), base.resolve())).as_posix()
         listed[rel] = file_digest(Path(f))
-    record = {"shard": shard.name, "input_digest": shard.input_digest(), "files": listed}
-    atomic_write_text(record_path(shard.output), json.dumps(record, sort_keys=True, indent=1) + "\n")
+    record = {"shard": name, "input_digest": input_digest, "files": listed}
+    atomic_write_text(record_path(output), json.dumps(record, sort_keys=True, indent=1) + "\n")
+    return record_path(output)
+
+
+def _write_record(shard: "Shard", files) -> None:
+    write_record(shard.output, files, shard.input_digest(), shard.name)
+
+
+def require_intact(output: Path, hint: str, expected_digest: str | None = None) -> None:
+    """For readers: raise :class:`CorruptFileError` naming the first damaged file of ``output``'s
+    record (missing, other bytes than written, no record), ending with ``hint`` (the fix)."""
+    problems = verify_record(output, expected_digest)
+    if problems:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise CorruptFileError(f"{problems[0]}{more}: {hint}")
+
+
+class CorruptFileError(ValueError):
+    """A file that does not have the bytes its record lists (or has no record)."""
 
 
 def record_files(output: Path) -> list[Path]:
@@ -255,11 +277,49 @@ def _scheduler(shards: list[Shard]) -> str | None:
         return None
 
 
+#: files of the shard now running (in this process) that its previous run wrote from the same
+#: inputs and that still have their recorded bytes (see :func:`kept_file`)
+_KEEPABLE: set[Path] = set()
+
+
+def _intact_files(shard: Shard) -> set[Path]:
+    """The files of ``shard``'s record, made from its current inputs, whose bytes are intact."""
+    try:
+        record = json.loads(record_path(shard.output).read_text())
+        files, digest = dict(record["files"]), record["input_digest"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return set()
+    if digest != shard.input_digest():
+        return set()
+    out = set()
+    for rel, want in files.items():
+        f = shard.output.parent / rel
+        try:
+            if file_digest(f) == want:
+                out.add(Path(os.path.abspath(f)))
+        except OSError:
+            pass
+    return out
+
+
+def kept_file(path: Path) -> bool:
+    """For a worker: whether ``path`` is a file its shard's previous run wrote from the same
+    inputs, with its bytes intact, so that it need not be written again (the shard runs again
+    because another of its files is damaged). Lets writers whose bytes are not reproducible
+    (Rerun's recordings) keep what is intact."""
+    return Path(os.path.abspath(path)) in _KEEPABLE
+
+
 def _run_one(worker: Callable[[Shard], dict], shard: Shard) -> dict:
     """Run a shard and write its stats beside its data file, in the worker (so that a failing
     sibling shard cannot leave a finished one without them)."""
+    _KEEPABLE.clear()
+    _KEEPABLE.update(_intact_files(shard))
     record_path(shard.output).unlink(missing_ok=True)  # no record until every file is written
-    stats = worker(shard)
+    try:
+        stats = worker(shard)
+    finally:
+        _KEEPABLE.clear()
     _write_record(shard, stats.pop(FILES, ()))
     _save_stats(shard.output, stats)
     return stats

@@ -26,7 +26,7 @@ def held_out_models(library, profile: Profile) -> dict[str, list[str]]:
     if by_cat:
         cat, smallest = min(by_cat.items(), key=lambda kv: (len(kv[1]), kv[0]))
         if k > len(smallest) - 1:
-            raise ConfigError(f"invalid profile {profile.source}:\n  split.held_out_per_category: {k} leaves category "
+            raise ConfigError(f"invalid profile {profile.source}: split.held_out_per_category: {k} leaves category "
                               f"{cat} without a training target: the library's smallest category has {len(smallest)} "
                               f"distinct models; set at most {len(smallest) - 1}")
     out = {}

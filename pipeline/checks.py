@@ -153,3 +153,33 @@ def _files_check(asset: str, stage: str):
 FILE_CHECKS = [_files_check(a, s) for a, s in (("object_library", "objects"), ("storage_layouts", "layouts"),
                                                 ("object_placements", "placements"), ("renders", "renders"),
                                                 ("dataset_split", "dataset"))]
+
+
+@asset_check(asset="trained_models", name="files_intact", description="Every model's record, checkpoint and their "
+             "record of bytes (models/<name>.files.json: sha256 of each, made from the current model config, schedule "
+             "and dataset), and every feature cache (text vectors, pooled crop features) against its own record; a "
+             "missing, edited or corrupt file is named, and a plain rerun trains again exactly those models (to the "
+             "same bytes) and recomputes exactly those caches.")
+def models_files_intact(hms: HMSProfile) -> AssetCheckResult:
+    from hms.learning.stage import check_models
+
+    return _result(*check_models(hms.load()))
+
+
+def _table_check(asset: str, stem: str, what: str):
+    """An asset check that a table's files have the bytes ``tables/<stem>.files.json`` lists."""
+
+    @asset_check(asset=asset, name="files_intact", description=f"Every file of {what} exists with the sha256 that "
+                 f"tables/{stem}.files.json lists; an edited or missing file is named, and a plain rerun writes it again.")
+    def files_intact(hms: HMSProfile) -> AssetCheckResult:
+        from hms.learning.stage import check_table
+
+        return _result(*check_table(hms.load(), stem, asset))
+
+    files_intact.__name__ = f"{asset}_files_intact"
+    return files_intact
+
+
+TABLE_CHECKS = [_table_check("table1", "table1", "Table I (CSV, Markdown, LaTeX)"),
+                _table_check("table2", "table2", "Table II (CSV, Markdown, LaTeX) and Figure 4"),
+                _table_check("paper_tables", "tables", "tables.md (both tables)")]

@@ -269,10 +269,14 @@ def _profile_lock(profile_name: str, wait: bool):
 
 def _process_tags() -> dict[str, str]:
     """Tags naming the process that runs a run, so that a later ``hms run`` can tell a killed run
-    (kill -9, a lost machine: Dagster never hears of its end) from one still going."""
+    (kill -9, a lost machine: Dagster never hears of its end) from one still going; the process
+    that started it (a shell, a test runner) and the runs directory its outputs went to."""
     import socket
 
-    return {"hms/host": socket.gethostname(), "hms/pid": str(os.getpid())}
+    from hms.paths import runs_dir
+
+    return {"hms/host": socket.gethostname(), "hms/pid": str(os.getpid()), "hms/ppid": str(os.getppid()),
+            "hms/runs": str(runs_dir().resolve())}
 
 
 def _alive(pid: int) -> bool:
@@ -307,23 +311,72 @@ def fail_abandoned_runs(instance) -> list[str]:
     return gone
 
 
+#: seconds a stopped viewer or server has to end after SIGINT before its whole group is killed
+STOP_GRACE_S = 10.0
+
+
+def _serve(cmd: list[str], env: dict[str, str], cwd: Path | None = None, grace: float = STOP_GRACE_S) -> int:
+    """Run a viewer or server until it ends or this process is told to stop (SIGINT, SIGTERM).
+
+    It runs in its own process group (``dagster dev``'s webserver, daemon and code server, MLflow's
+    workers): stopping sends SIGINT to the whole group, as Ctrl-C in a terminal does; whatever of
+    the group still runs after ``grace`` seconds (or at a second signal) is killed, and so is
+    whatever outlives the group's leader. A job started in the background inherits an ignored
+    SIGINT: the child gets the default handler back. Returns 0 when stopped, else its status."""
+    import time
+
+    stops: list[float] = []
+    procs: list[subprocess.Popen] = []
+
+    def group(sig: int) -> bool:
+        try:
+            os.killpg(procs[0].pid, sig)
+            return True
+        except (IndexError, ProcessLookupError, PermissionError):
+            return False
+
+    def stop(signum, frame):
+        stops.append(time.monotonic())
+        group(signal.SIGINT if len(stops) == 1 else signal.SIGKILL)
+
+    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}  # before the start: no orphan
+    try:
+        procs.append(subprocess.Popen(cmd, cwd=cwd, env=env, start_new_session=True,
+                                      preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)))
+        proc = procs[0]
+        if stops:  # told to stop while it started
+            group(signal.SIGINT)
+        while True:
+            try:
+                rc = proc.wait(timeout=0.2)
+                break
+            except subprocess.TimeoutExpired:
+                if stops and time.monotonic() - stops[0] > grace:
+                    group(signal.SIGKILL)
+        # the leader is gone: the rest of its group (workers it did not wait for) goes too
+        deadline = time.monotonic() + (grace if not stops else max(0.5, grace - (time.monotonic() - stops[0])))
+        if group(signal.SIGTERM):
+            while group(0) and time.monotonic() < deadline:
+                time.sleep(0.1)
+            group(signal.SIGKILL)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    if stops:
+        return 0
+    return rc if rc >= 0 else 128 - rc
+
+
 def cmd_dev(args) -> int:
+    from hms.home import child_env
+
     root = repo_root()
     profile = load_profile(args.profile or os.environ.get("HMS_PROFILE") or "quick")
-    env = dict(os.environ, DAGSTER_HOME=str(_dagster_home(profile.name)), HMS_PROFILE=profile.source)
+    env = dict(child_env(profile.name), DAGSTER_HOME=str(_dagster_home(profile.name)), HMS_PROFILE=profile.source)
     cmd = [sys.executable, "-m", "dagster", "dev", "-h", "127.0.0.1", "-p", str(args.port)]
     print(f"hms dev: Dagster UI of profile {profile.name} on http://127.0.0.1:{args.port} (instance {env['DAGSTER_HOME']}; "
           "Ctrl-C or SIGTERM stops it)", file=sys.stderr)
-    # a job started in the background inherits an ignored SIGINT: restore the default handlers in
-    # the child (dagster dev shuts down on SIGINT) and forward SIGINT/SIGTERM from this process
-    proc = subprocess.Popen(cmd, cwd=root, env=env, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-
-    def forward(signum, frame):
-        proc.send_signal(signal.SIGINT)
-
-    signal.signal(signal.SIGINT, forward)
-    signal.signal(signal.SIGTERM, forward)
-    return proc.wait()
+    return _serve(cmd, env, cwd=root)
 
 
 def cmd_tables(args) -> int:
@@ -343,26 +396,24 @@ def cmd_tables(args) -> int:
 
 
 def cmd_mlflow(args) -> int:
+    from hms.home import child_env
     from hms.learning.stage import mlflow_uri
+    from hms.learning.tracking import confine_artifact_locations
 
     profile = load_profile(args.profile)
     uri = mlflow_uri(profile)
-    from hms.paths import profile_dir
-
-    artifacts = profile_dir(profile.name) / "mlflow" / "artifacts"
+    folder = profile_dir(profile.name) / "mlflow"
+    artifacts = (folder / "artifacts").resolve()
+    if (folder / "mlflow.db").exists():  # a store made elsewhere or by an older hms: artifacts kept inside
+        confine_artifact_locations(uri)
+    # artifacts (and the proxy's destination, MLflow's ./mlartifacts) inside the store's folder,
+    # which is also the working directory of the server: nothing relative lands elsewhere
     cmd = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri, "--default-artifact-root",
-           str(artifacts), "--host", "127.0.0.1", "--port", str(args.port)]
+           artifacts.as_uri(), "--artifacts-destination", artifacts.as_uri(), "--host", "127.0.0.1",
+           "--port", str(args.port)]
     print(f"hms mlflow: MLflow UI of profile {profile.name} on http://127.0.0.1:{args.port} "
           "(Ctrl-C or SIGTERM stops it)", file=sys.stderr)
-    proc = subprocess.Popen(cmd, env=dict(os.environ, MLFLOW_ENABLE_TELEMETRY="false", DO_NOT_TRACK="true"),
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL), start_new_session=False)
-
-    def forward(signum, frame):
-        proc.send_signal(signal.SIGINT)
-
-    signal.signal(signal.SIGINT, forward)
-    signal.signal(signal.SIGTERM, forward)
-    return proc.wait()
+    return _serve(cmd, child_env(profile.name), cwd=folder)
 
 
 def cmd_episodes(args) -> int:
@@ -390,26 +441,20 @@ def cmd_episodes(args) -> int:
 
 def cmd_replay(args) -> int:
     from hms.episodes.replay import resolve_recording, viewer_command, web_url
+    from hms.home import private_home, rerun_env
 
     profile = load_profile(args.profile)
     path = resolve_recording(profile, args.episode)
     if not args.web and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise ConfigError("no display for the native Rerun viewer: use --web (the web viewer on 127.0.0.1)")
     cmd = viewer_command(path, args.web, args.port, args.grpc_port)
-    env = dict(os.environ, RERUN_ANALYTICS="0")
+    env = rerun_env(profile.name)  # analytics off, nothing written to the user's home
     if args.web:
         print(f"hms replay: {path.name} in Rerun's web viewer: {web_url(args.port, args.grpc_port)} "
               "(Ctrl-C or SIGTERM stops it)", file=sys.stderr)
     else:
         print(f"hms replay: {path.name} in the Rerun viewer", file=sys.stderr)
-    proc = subprocess.Popen(cmd, env=env, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-
-    def forward(signum, frame):
-        proc.send_signal(signal.SIGINT)
-
-    signal.signal(signal.SIGINT, forward)
-    signal.signal(signal.SIGTERM, forward)
-    return proc.wait()
+    return _serve(cmd, env, cwd=private_home(profile.name))
 
 
 def cmd_profiles(args) -> int:
@@ -652,16 +697,21 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _one_line(text: str) -> str:
+    """A message on one line: a refusal is one line on stderr, whatever the text it quotes."""
+    return "; ".join(line.strip() for line in str(text).splitlines() if line.strip())
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.fn(args)
     except (ConfigError, FileNotFoundError, ValueError) as e:  # bad config, missing or corrupt files
-        print(f"hms: error: {e}", file=sys.stderr)
+        print(f"hms: error: {_one_line(e)}", file=sys.stderr)
         return 2
     except OSError as e:  # cannot write (a full disk, no permission): name the file and the cause
         name = f"{e.filename}: " if e.filename else ""
-        print(f"hms: error: {name}{e.strerror or e}", file=sys.stderr)
+        print(f"hms: error: {_one_line(f'{name}{e.strerror or e}')}", file=sys.stderr)
         return 2
 
 

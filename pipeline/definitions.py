@@ -14,8 +14,10 @@ from pipeline.assets.tables import paper_tables
 from pipeline.assets.training import table1, trained_models
 from pipeline.checks import (
     FILE_CHECKS,
+    TABLE_CHECKS,
     layouts_valid,
     library_complete,
+    models_files_intact,
     placements_verified,
     split_rules,
     visibility_consistent,
@@ -25,6 +27,6 @@ from pipeline.resources import HMSProfile
 ALL_ASSETS = [object_library, storage_layouts, object_placements, renders, dataset_split, trained_models, table1,
               search_episodes, table2, paper_tables]
 ALL_CHECKS = [library_complete, layouts_valid, placements_verified, visibility_consistent, split_rules, *FILE_CHECKS,
-              search_files_intact]
+              models_files_intact, search_files_intact, *TABLE_CHECKS]
 
 defs = Definitions(assets=ALL_ASSETS, asset_checks=ALL_CHECKS, resources={"hms": HMSProfile()})

@@ -22,5 +22,8 @@ class HMSProfile(ConfigurableResource):
                         "(empty: the profile's own)")
 
     def load(self) -> Profile:
+        from hms.home import keep_caches_inside
+
         profile = load_profile(self.profile)
+        keep_caches_inside(profile.name)  # matplotlib's, torch's, ... caches in runs/<profile>/.home, not ~
         return profile.on_device(self.device) if self.device else profile

@@ -79,18 +79,55 @@ def copy_tree(src: Path, dst: Path) -> None:
 
 
 # --- the suite leaves the user's Dagster instances alone ------------------------------------
+#
+# What must not change is what the suite's processes write into the user's instances (the
+# repository's runs/dagster and runs/<profile>/dagster), not their files: a `hms dev` the user
+# has open writes heartbeats and UI state into them all the time. A run is the suite's when
+# `hms run` tagged it (pipeline.cli._process_tags) with this pytest process as its process or its
+# parent, or with outputs outside the user's runs/ (the suite's temporary HMS_RUNS); runs the
+# user starts meanwhile (`hms run`, the UI's launches) are none of these.
 
-def _user_instances() -> dict[str, tuple[int, int]]:
+def _user_runs_root() -> Path:
     from hms.paths import repo_root
 
-    runs = repo_root() / "runs"
-    out = {}
+    return (repo_root() / "runs").resolve()
+
+
+def _user_instances(root: Path | None = None) -> dict[str, dict[str, dict[str, str]]]:
+    """``{instance folder: {run id: tags}}`` of the user's Dagster instances, read only."""
+    import sqlite3
+
+    runs = root or _user_runs_root()
+    out: dict[str, dict[str, dict[str, str]]] = {}
     for d in [runs / "dagster", *sorted(runs.glob("*/dagster"))]:
-        if d.is_dir():
-            for f in d.rglob("*"):
-                if f.is_file():
-                    st = f.stat()
-                    out[str(f)] = (st.st_size, st.st_mtime_ns)
+        if not d.is_dir():
+            continue
+        found = out.setdefault(str(d), {})
+        for db in sorted(d.rglob("runs.db")):
+            try:
+                con = sqlite3.connect(f"{db.as_uri()}?mode=ro", uri=True, timeout=10)
+                try:
+                    for (run_id,) in con.execute("SELECT run_id FROM runs"):
+                        found.setdefault(run_id, {})
+                    for run_id, key, value in con.execute("SELECT run_id, key, value FROM run_tags"):
+                        found.setdefault(run_id, {})[key] = value
+                finally:
+                    con.close()
+            except sqlite3.Error:
+                continue  # not a run storage (yet): nothing of the suite's in it
+    return out
+
+
+def _suite_runs(before: dict, after: dict, pid: int | None = None, root: Path | None = None) -> list[str]:
+    """The runs in ``after`` and not in ``before`` that the suite's processes wrote (see above)."""
+    me, user_runs = str(pid or os.getpid()), str(root or _user_runs_root())
+    out = []
+    for inst, runs in sorted(after.items()):
+        for run_id, tags in sorted(runs.items()):
+            if run_id in before.get(inst, {}):
+                continue
+            if me in (tags.get("hms/pid"), tags.get("hms/ppid")) or tags.get("hms/runs", user_runs) != user_runs:
+                out.append(f"{inst}: run {run_id} (outputs in {tags.get('hms/runs', '?')})")
     return out
 
 
@@ -102,8 +139,7 @@ def pytest_sessionfinish(session, exitstatus):
     before = getattr(session.config, "_hms_user_instances", None)
     if before is None:
         return
-    after = _user_instances()
-    changed = sorted(k for k in set(before) | set(after) if before.get(k) != after.get(k))
-    if changed:
-        print(f"\nthe tests changed the user's Dagster instance(s) under runs/: {changed[:5]}", file=sys.stderr)
+    written = _suite_runs(before, _user_instances())
+    if written:
+        print(f"\nthe tests wrote into the user's Dagster instance(s) under runs/: {written[:5]}", file=sys.stderr)
         session.exitstatus = 1

@@ -102,3 +102,18 @@ def test_each_profile_has_its_own_dagster_instance(monkeypatch, runs_dir):
     assert dagster_home() == repo_root() and (repo_root() / "dagster.yaml").exists()  # plain `dagster dev`
     text = instance_yaml(runs_dir / "ci" / "dagster")
     assert "runs/dagster" not in text and f"base_dir: {runs_dir / 'ci' / 'dagster'}" in text
+
+
+@pytest.mark.parametrize("what, needle", [
+    ("search", r"search: is a folder, not an episode: give an episode id or the path of one episode's \.rrd file; "
+               r"it holds \d+ recording\(s\), e\.g\. episodes/\S+\.rrd \(`hms episodes --profile ci --logged` lists"),
+    ("search/episodes.parquet", r"episodes\.parquet: not a Rerun recording \(\.rrd\): give an episode id or the path"),
+    ("search/nothing.rrd", r"nothing\.rrd does not exist: give an episode id or the path of an existing \.rrd"),
+])
+def test_replay_of_a_folder_or_another_file_names_the_problem(ci_run, runs_dir, capsys, what, needle):
+    """`hms replay runs/ci/search`: a folder is not "missing", it is not an episode."""
+    import re
+
+    assert main(["replay", "--profile", "ci", "--web", str(runs_dir / "ci" / what)]) == 2
+    err = capsys.readouterr().err
+    assert re.search(needle, err) and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err

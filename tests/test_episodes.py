@@ -25,7 +25,7 @@ def test_every_ci_episode_is_logged_and_indexed(index, ci_profile):
     episodes = load_episodes(ci_profile)
     assert len(index) == len(episodes) == len(plan_pairs(ci_profile).pairs) * episodes["house"].nunique()
     assert index["logged"].all()  # ci logs every pair (search.log_pairs unset)
-    assert (index["mcap_bytes"] > 0).all() and (index["rrd_bytes"] > 0).all()
+    assert (index["mcap_bytes"] > 0).all() and "rrd_bytes" not in index  # not reproducible: not indexed
     assert index["episode"].is_unique
 
 

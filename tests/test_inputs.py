@@ -95,6 +95,34 @@ PROFILE_CASES = {
     "huge_seed": (_set(None, seed=2**70), r"seed: .*less than or equal to 4294967295"),
     "huge_objects_per_shelf": (_set("generation", objects_per_shelf=[4, 10**6]), r"objects_per_shelf\.1: .*less than or equal to 100"),
     "too_many_fit_scales": (_set("generation", fit_scales=[0.9] * 1000), r"generation\.fit_scales: .*at most 10 items"),
+    # every key that names a policy, a model or an encoder names one that exists
+    "log_pair_unknown_column": (_set("search", log_pairs=["hms x nonexistent"]),
+                                r"search\.log_pairs: 'hms x nonexistent' is not a pair this profile runs \(no column "
+                                r"'nonexistent'\): .*search\.object_policies \(oracle, random, nearest, largest, "
+                                r"context_vector, hms\)"),
+    "log_pair_unknown_row": (_set("search", log_pairs=["hms x hms", "nope x largest"]),
+                             r"search\.log_pairs: 'nope x largest' .*\(no row 'nope'\): .*search\.container_policies "
+                             r"\(oracle, random, "),
+    "log_pair_outside_the_profiles_pairs": (_set("search", container_policies=["oracle", "hms"], object_policies=["hms"],
+                                                 log_pairs=["random x hms", "hms x largest"]),
+                                            r"search\.log_pairs: 'random x hms' .*\(no row 'random'\): .*"
+                                            r"search\.container_policies \(oracle, hms\), .*search\.object_policies \(hms\)"),
+    "log_pair_not_a_pair": (_set("search", log_pairs=["hms"]), r"search\.log_pairs: 'hms' is not 'row x column'"),
+    "unknown_container_policy": (_set("search", container_policies=["oracle", "nope"]),
+                                 r"search\.container_policies: \['nope'\] is neither a policy \(oracle, random, "),
+    "unknown_object_policy": (_set("search", object_policies=["nope"]),
+                              r"search\.object_policies: unknown \['nope'\]; choose from oracle, random, nearest"),
+    "unknown_model_variant": (_set("training", models={"m": {"variant": "nope"}}),
+                              r"training\.models\.m\.variant: unknown value 'nope'; expected one of hms, "),
+    "unknown_text_encoder": (_set("training", models={"m": {"text_encoder": "bert"}}),
+                             r"training\.models\.m\.text_encoder: unknown value 'bert'; expected one of glove, minilm"),
+    "unknown_backbone": (_set("training", models={"m": {"backbone": "vgg"}}),
+                         r"training\.models\.m\.backbone: unknown value 'vgg'; expected one of small, resnet18"),
+    "unknown_stackable_category": (_set("generation", stackable_categories=["unicorns"]),
+                                   r"generation\.stackable_categories: unknown .*\['unicorns'\]; choose from .*board_games"),
+    # several problems: still one line, every key named
+    "two_bad_keys": (lambda d: (d["generation"].update(trian_graphs=3), d.setdefault("physics", {}).update(timestep=-1)),
+                     r"generation\.trian_graphs: unknown key .*; physics\.timestep: .*greater than 0"),
 }
 
 
@@ -112,7 +140,32 @@ def test_hms_run_refuses_a_bad_profile_and_writes_nothing(profile_file, empty_ru
     edit, message = PROFILE_CASES[case]
     path = profile_file(edit=edit)
     assert main(["run", "--profile", str(path), "--no-progress"]) == 2
-    _one_error(capsys.readouterr().err, re.escape(str(path)), message)
+    err = capsys.readouterr().err
+    _one_error(err, re.escape(str(path)), message)
+    assert len(err.strip().splitlines()) == 1, err  # the refusal is one line: file, key and fix
+    assert _written(empty_runs) == []
+
+
+def test_a_profile_yaml_cannot_parse_is_one_line(tmp_path, empty_runs, capsys):
+    path = tmp_path / "ci.yaml"
+    path.write_text(_ci_text() + "generation:\n  train_graphs: 3\n bad: [1\n")
+    with pytest.raises(ConfigError, match=rf"cannot parse {re.escape(str(path))}: line \d+, column \d+: .*fix the YAML"):
+        load_profile(path)
+    assert main(["run", "--profile", str(path)]) == 2
+    err = capsys.readouterr().err
+    _one_error(err, re.escape(str(path)), r"line \d+, column \d+")
+    assert len(err.strip().splitlines()) == 1, err
+    assert _written(empty_runs) == []
+
+
+def test_a_refusal_in_a_subprocess_is_one_line_on_stderr(profile_file, empty_runs):
+    """As a user sees it: `hms run --profile FILE` with a bad key, one line on stderr, exit 2."""
+    path = profile_file(edit=_set("search", log_pairs=["hms x nonexistent"]))
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "run", "--profile", str(path)], capture_output=True,
+                          text=True, timeout=120, env=dict(os.environ, HMS_RUNS=str(empty_runs)))
+    assert proc.returncode == 2 and proc.stdout == "", proc
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"hms: error: invalid profile {path}: search.log_pairs: "), proc.stderr
     assert _written(empty_runs) == []
 
 

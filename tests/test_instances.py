@@ -7,7 +7,7 @@ import os
 import subprocess
 import sys
 
-from tests.conftest import _user_instances
+from tests.conftest import _suite_runs, _user_instances
 
 
 def test_a_run_goes_to_its_profiles_instance_and_nowhere_else(tmp_path):
@@ -24,7 +24,7 @@ def test_a_run_goes_to_its_profiles_instance_and_nowhere_else(tmp_path):
     assert (home / "dagster.yaml").exists() and (home / "storage" / "history" / "runs.db").exists(), sorted(home.rglob("*"))
     assert str(home) in (home / "dagster.yaml").read_text()
     assert not any(quick_home.iterdir())  # the quick instance saw nothing of the ci run
-    assert _user_instances() == before  # the user's instances are untouched
+    assert not _suite_runs(before, _user_instances())  # nothing of this run in the user's instances
 
     from dagster import DagsterInstance
 
@@ -40,3 +40,36 @@ def test_a_bad_dagster_home_is_named(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("HMS_DAGSTER_HOME", str(tmp_path / "missing"))
     assert main(["run", "--profile", "ci", "--select", "object_library", "--no-progress"]) == 2
     assert "HMS_DAGSTER_HOME=" in capsys.readouterr().err
+
+
+def test_the_suites_runs_in_a_users_instance_are_found_and_the_users_own_are_not(tmp_path):
+    """The session's check (conftest): a run the suite's processes write into a user's instance is
+    found, whether it came from a test's subprocess or from this process; the user's own runs and
+    writes meanwhile (a `hms run` from a shell, the UI touching the files) are not the suite's."""
+    from hms.paths import instance_yaml
+
+    user_runs = (tmp_path / "user_runs").resolve()  # stands in for the repository's runs/
+    inst = user_runs / "ci" / "dagster"
+    inst.mkdir(parents=True)
+    (inst / "dagster.yaml").write_text(instance_yaml(inst))
+    before = _user_instances(user_runs)
+    base = {k: v for k, v in os.environ.items() if k not in ("HMS_DAGSTER_HOME", "DAGSTER_HOME")}
+    # a run that fails at once still leaves its record (and tags) in the instance
+    cmd = [sys.executable, "-m", "pipeline.cli", "run", "--profile", "ci", "--select", "dataset_split", "--no-progress"]
+
+    def run(env, shell=False):
+        argv = ["sh", "-c", " ".join(cmd) + " & wait"] if shell else cmd  # shell: not a child of pytest
+        proc = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+        assert "hms run: FAILED" in proc.stderr, proc.stderr[-3000:]
+
+    run(dict(base, HMS_RUNS=str(user_runs)), shell=True)  # the user's own, meanwhile
+    for db in inst.rglob("*.db"):
+        os.utime(db)  # what the user's open UI does all the time
+    after = _user_instances(user_runs)
+    assert len(after[str(inst)]) == 1 and _suite_runs(before, after, root=user_runs) == []
+
+    run(dict(base, HMS_RUNS=str(tmp_path / "suite_runs"), HMS_DAGSTER_HOME=str(inst)))  # a leaked instance
+    leaked = _suite_runs(before, _user_instances(user_runs), root=user_runs)
+    assert len(leaked) == 1 and str(tmp_path / "suite_runs") in leaked[0], leaked
+    run(dict(base, HMS_RUNS=str(user_runs)))  # a test's subprocess writing into the user's runs/ itself
+    assert len(_suite_runs(before, _user_instances(user_runs), root=user_runs)) == 2

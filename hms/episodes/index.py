@@ -4,7 +4,9 @@
 <column>``, what ``hms replay`` takes), ``house``, ``target``, ``description``, ``row``,
 ``column``, ``actions``, ``found``, ``passes``, ``bound_hit``, ``logged`` (whether its logs were
 written: ``search.log_pairs`` may limit them), ``mcap`` and ``rrd`` (paths relative to
-``runs/<profile>/``, empty when not logged) and their sizes in bytes.
+``runs/<profile>/``, empty when not logged) and ``mcap_bytes``, the MCAP file's size. Not the
+recording's size: Rerun's random chunk ids compress differently on every write, and the index
+has the same bytes on every run of the same profile and seed.
 """
 
 from __future__ import annotations
@@ -13,9 +15,10 @@ from pathlib import Path
 
 from hms.config import Profile
 from hms.paths import profile_dir
+from hms.shards import require_intact, write_record
 
 COLUMNS = ["episode", "house", "target", "description", "row", "column", "actions", "found", "passes", "bound_hit",
-           "logged", "mcap", "rrd", "mcap_bytes", "rrd_bytes"]
+           "logged", "mcap", "rrd", "mcap_bytes"]
 
 
 def episodes_dir(profile: Profile) -> Path:
@@ -50,7 +53,7 @@ def build_index(profile: Profile, episodes) -> "pd.DataFrame":  # noqa: F821
             "found": bool(e["found"]), "passes": int(e["passes"]), "bound_hit": bool(e["bound_hit"]), "logged": logged,
             "mcap": mcap.relative_to(root).as_posix() if logged else "",
             "rrd": rrd.relative_to(root).as_posix() if logged else "",
-            "mcap_bytes": mcap.stat().st_size if logged else 0, "rrd_bytes": rrd.stat().st_size if logged else 0,
+            "mcap_bytes": mcap.stat().st_size if logged else 0,
         })
     return pd.DataFrame(rows, columns=COLUMNS)
 
@@ -63,6 +66,7 @@ def write_index(profile: Profile, df) -> Path:
     buf = io.BytesIO()
     df.to_parquet(buf, index=False)
     atomic_write_bytes(index_path(profile), buf.getvalue())
+    write_record(index_path(profile), [], "", "search/episodes")  # search/episodes.files.json
     return index_path(profile)
 
 
@@ -73,6 +77,8 @@ def read_index(profile: Profile):
     if not path.exists():
         raise FileNotFoundError(f"{path} is missing: materialise search_episodes first "
                                 f"(hms run --profile {profile.name} --select '*search_episodes')")
+    require_intact(path, f"rerun search_episodes (hms run --profile {profile.name} --select search_episodes) "
+                         "to rewrite it")
     try:
         return pd.read_parquet(path)
     except Exception as e:  # a truncated or foreign file

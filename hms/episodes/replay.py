@@ -28,8 +28,18 @@ def resolve_recording(profile: Profile, episode: str) -> Path:
         if not path.is_relative_to(root):
             raise ConfigError(f"{episode}: not inside the runs directory {root}; replay only opens episode logs "
                               "the pipeline wrote (name the episode by its id, see `hms episodes`)")
+        ids = f"`hms episodes --profile {profile.name} --logged` lists the episode ids"
+        if path.is_dir():
+            found = sorted(path.rglob("*.rrd"))
+            inside = (f"; it holds {len(found)} recording(s), e.g. {found[0].relative_to(path)}" if found
+                      else "; it holds no .rrd recording")
+            raise ConfigError(f"{episode}: is a folder, not an episode: give an episode id or the path of one "
+                              f"episode's .rrd file{inside} ({ids})")
+        if path.exists() and path.suffix != ".rrd":
+            raise ConfigError(f"{episode}: not a Rerun recording (.rrd): give an episode id or the path of its .rrd "
+                              f"file, which lies beside the episode's .mcap ({ids})")
         if not path.is_file():
-            raise FileNotFoundError(f"{path} does not exist (see `hms episodes --profile {profile.name}`)")
+            raise FileNotFoundError(f"{path} does not exist: give an episode id or the path of an existing .rrd ({ids})")
         return path
     df = read_index(profile)
     hit = df[df["episode"] == episode]

@@ -3,18 +3,21 @@
 A checkpoint is ``torch.save`` of a plain dict: the ``state_dict``, the model config, the
 profile and fingerprint of the data it was trained on, and the training config (for the
 record). Loading uses ``torch.load(weights_only=True)`` (tensors and plain values only, no
-pickled code). A checkpoint from another profile, another version of the data or another model
+pickled code). The bytes depend on the contents only: the same weights give the same file (and
+sha256), so a model trained again to the same weights reruns nothing downstream. A checkpoint
+from another profile, another version of the data or another model
 config is refused with a :class:`CheckpointError` naming the file and what differs.
 """
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
-from hms.io import atomic_path
+from hms.io import atomic_write_bytes
 
 from hms.learning.config import ModelConfig
 from hms.learning.data import DatasetInfo
@@ -48,8 +51,9 @@ def save_checkpoint(path: Path, model: HMSModel, data: DatasetInfo, train_config
         "data_fingerprint": data.fingerprint,
         "train_config": dict(train_config or {}),
     }
-    with atomic_path(path) as tmp:
-        torch.save(payload, tmp)
+    buf = io.BytesIO()  # a file name would become the archive's root folder (the temporary name)
+    torch.save(payload, buf)
+    atomic_write_bytes(path, buf.getvalue())
     return path
 
 

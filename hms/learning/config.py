@@ -98,8 +98,9 @@ class TrainConfig:
     device: str = "cpu"
     #: container volumes are multiplied by U(1 - j, 1 + j) in training (the authors' +-10%)
     volume_jitter: float = 0.1
-    #: torch threads while training (None: leave torch's setting)
-    threads: int | None = None
+    #: torch intra-op threads while training: 1 makes the run bit-reproducible whatever the load
+    #: (more threads part under load: docs/ARCHITECTURE.md); None leaves torch's setting
+    threads: int | None = 1
     #: Table I on the test split after training: sampler draws per test graph, bootstrap
     #: resamples, and the evaluation's own seed (the same pairs for every variant and training seed)
     eval_draws: int = 10

@@ -2,30 +2,38 @@
 
 Files (under ``runs/<profile>/``):
     models/<name>.pt        the checkpoint of each model of ``training.models``
-    models/<name>.json      its record: model and training config, data fingerprint, MLflow run,
-                            timings, Table I row (container and object accuracy with 95% CIs)
-    features/               text vectors per encoder, pooled crop features of frozen backbones
+    models/<name>.json      its record: model and training config, data fingerprint, Table I row
+                            (container and object accuracy with 95% CIs), final loss
+    models/<name>.stats.json  what is not reproducible: the MLflow run id and the timings
+    models/<name>.files.json  the sha256 of ``<name>.json`` and ``<name>.pt`` and the digest of
+                            what they were made from (config, schedule, data fingerprint)
+    features/<cache>.npz    text vectors per encoder, pooled crop features of frozen backbones,
+                            each with its ``<cache>.files.json``
     mlflow/                 the MLflow store (``mlflow.db``, artifacts), one run per training
-    tables/table1.{csv,md,tex}
+    tables/table1.{csv,md,tex}  and ``table1.files.json``
 
-A model is trained again only when its record is missing or no longer matches: another model or
-training config, another version of the dataset (its fingerprint), or a checkpoint missing or
-with other bytes than the record's sha256 (truncated, altered). An interrupted training resumes
-from its last epoch (``<name>.resume.pt``, :func:`hms.learning.train.train_model`). The
-non-learned baselines are scored on exactly the sampler's test pairs that the models are.
+Every file but the stats and MLflow's store has the same bytes on every run of the same profile
+and seed (training is deterministic, :mod:`hms.learning.train`). A model is trained again only
+when one of its files is missing or has other bytes than its record lists, or it was made from
+other inputs (another model or training config, another version of the dataset); trained again,
+it gets the same bytes, so nothing downstream reruns. An interrupted training resumes from its
+last epoch (``<name>.resume.pt``, :func:`hms.learning.train.train_model`). Every reader checks
+what it loads against its record and names a damaged file. The non-learned baselines are scored
+on exactly the sampler's test pairs that the models are.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 from hms.config import Profile
-from hms.io import atomic_write_text
+from hms.io import atomic_write_text, read_record
 from hms.paths import profile_dir
-from hms.shards import file_digest
+from hms.shards import file_digest, record_files, record_path, require_intact, stats_path, verify_record, write_record
 
 #: Table I rows in the paper's order, then the rows beyond it; (row, how it is scored, paper key)
 PAPER_ROWS = (
@@ -61,6 +69,11 @@ def dataset_dir(profile: Profile) -> Path:
     return profile_dir(profile.name) / "dataset"
 
 
+#: the fields of a model's record that are not reproducible (run id, timings): kept apart in
+#: ``<name>.stats.json`` so that the record itself has the same bytes whenever the weights do
+STATS_FIELDS = ("run_id", "train_seconds", "graphs_per_s", "crops_per_s")
+
+
 @dataclass
 class ModelRecord:
     name: str
@@ -77,6 +90,52 @@ class ModelRecord:
     checkpoint_sha256: str = ""
     reused: bool = False
 
+    def record(self) -> dict:
+        """What ``<name>.json`` holds: everything but the run id, the timings and ``reused``."""
+        return {k: v for k, v in self.__dict__.items() if k not in STATS_FIELDS and k != "reused"}
+
+    def stats(self) -> dict:
+        return {k: self.__dict__[k] for k in STATS_FIELDS}
+
+
+def model_paths(profile: Profile, name: str) -> tuple[Path, Path]:
+    """(record ``models/<name>.json``, checkpoint ``models/<name>.pt``); the record of their
+    bytes is ``models/<name>.files.json`` (:func:`hms.shards.record_path`)."""
+    return models_dir(profile) / f"{name}.json", models_dir(profile) / f"{name}.pt"
+
+
+def model_digest(config: dict, training: dict, fingerprint: str) -> str:
+    """What a model is made from: its config, the schedule and the data (the record's input digest)."""
+    return hashlib.sha256(json.dumps([config, training, fingerprint], sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _write_model(profile: Profile, rec: ModelRecord) -> None:
+    """The record, then the stats, then the record of both files' bytes (last: a kill before it
+    leaves the model unfinished, and it is trained again)."""
+    rec_path, ckpt = model_paths(profile, rec.name)
+    record_path(rec_path).unlink(missing_ok=True)
+    atomic_write_text(rec_path, json.dumps(rec.record(), indent=1, sort_keys=True) + "\n")
+    atomic_write_text(stats_path(rec_path), json.dumps(rec.stats(), indent=1, sort_keys=True) + "\n")
+    write_record(rec_path, [ckpt], model_digest(rec.model, rec.training, rec.data_fingerprint), f"models/{rec.name}")
+
+
+def _read_model(profile: Profile, name: str, digest: str | None = None) -> ModelRecord:
+    """A model's record, its files checked against their record first (CorruptFileError names
+    the damaged file); ``digest``: refused unless made from these inputs."""
+    rec_path, _ = model_paths(profile, name)
+    require_intact(rec_path, f"rerun trained_models to train it again (hms run --profile {profile.name} "
+                             "--select trained_models)", digest)
+    stats = {k: None for k in STATS_FIELDS}
+    try:
+        stats |= {k: v for k, v in json.loads(stats_path(rec_path).read_text()).items() if k in STATS_FIELDS}
+    except (OSError, ValueError, AttributeError):
+        pass  # the timings are informational: a missing stats file leaves them empty
+    data = read_record(rec_path, lambda d: {**d, **stats}, "model record")
+    try:
+        return ModelRecord(**data)
+    except TypeError as e:
+        raise ValueError(f"{rec_path} is corrupt (not a model record: {e}); rerun trained_models") from None
+
 
 def _train_config(profile: Profile):
     from hms.learning.config import train_preset
@@ -85,12 +144,20 @@ def _train_config(profile: Profile):
     return train_preset(t.schedule, seed=t.seed, device=t.device, threads=t.threads or None)
 
 
+def feature_caches(profile: Profile) -> list[Path]:
+    """The caches of the training stage that exist: text vectors, pooled crop features."""
+    d = profile_dir(profile.name) / "features"
+    return sorted(d.glob("*.npz")) if d.is_dir() else []
+
+
 def train_profile_models(profile: Profile, progress: Callable[[str, int, int], None] | None = None) -> list[ModelRecord]:
     """Train every model of ``profile.training.models`` on the profile's dataset (reusing those
-    whose record still matches), each an MLflow run; return their records."""
+    whose files are intact and made from the same config, schedule and data), each an MLflow
+    run; return their records. Damaged feature caches are computed again, whether or not a
+    model needs training."""
     from hms.learning.config import model_config_of
     from hms.learning.data import dataset_info
-    from hms.learning.train import prepare_data, resolve_device, train_model
+    from hms.learning.train import prepare_data, resolve_device, torch_threads, train_model
 
     data_dir = dataset_dir(profile)
     if not (data_dir / "index.json").exists():
@@ -101,38 +168,71 @@ def train_profile_models(profile: Profile, progress: Callable[[str, int, int], N
     info = dataset_info(data_dir)
     out_dir = models_dir(profile)
     out_dir.mkdir(parents=True, exist_ok=True)
+    from hms.learning.tracking import mark_interrupted_runs
+
+    mark_interrupted_runs(mlflow_uri(profile), f"hms-{profile.name}")  # runs of trainings killed earlier
+    features = profile_dir(profile.name) / "features"
+    damaged = {c for c in feature_caches(profile) if verify_record(c)}
     records, prepared = [], {}
-    for name, spec in profile.training.models.items():
-        config = model_config_of(spec)
-        rec_path, ckpt = out_dir / f"{name}.json", out_dir / f"{name}.pt"
-        if rec_path.exists() and ckpt.exists():
+    with torch_threads(tc.threads):  # the feature passes too: the same floats whatever the load
+        for name, spec in profile.training.models.items():
+            config = model_config_of(spec)
+            digest = model_digest(config.to_dict(), tc.to_dict(), info.fingerprint)
+            rec_path, ckpt = model_paths(profile, name)
             try:
-                old = json.loads(rec_path.read_text())
-                if (old.get("model") == config.to_dict() and old.get("training") == tc.to_dict()
-                        and old.get("data_fingerprint") == info.fingerprint
-                        and old.get("checkpoint_sha256") == file_digest(ckpt)):
-                    records.append(ModelRecord(**{**old, "reused": True}))
+                old = _read_model(profile, name, digest)
+            except (ValueError, FileNotFoundError):
+                old = None  # missing, damaged or made from other inputs: train it (again)
+            caches = [features / f"text_{config.text_encoder}.npz"]
+            if config.uses_images and config.frozen_backbone:
+                caches.append(features / f"pooled_{config.backbone}_{config.image_size}px.npz")
+            if old is not None:
+                old.reused = True
+                records.append(old)
+                if not any(c in damaged for c in caches):
                     continue
-            except (ValueError, TypeError):
-                pass  # unreadable record: train again
-        base = prepared.get(config.text_encoder)  # one read and featurisation per text encoder
-        data = prepare_data(data_dir, config, profile_dir(profile.name) / "features", tc.device, base=base)
-        if data.pooled_backbone is None:
-            prepared[config.text_encoder] = data
-        step_cb = (lambda s, n, m, _name=name: progress(_name, s, n)) if progress else None
-        r = train_model(data, config, tc, ckpt, mlflow_uri(profile), experiment=f"hms-{profile.name}", name=name,
-                        progress=step_cb)
-        rec = ModelRecord(name=name, model=config.to_dict(), training=tc.to_dict(), data_fingerprint=info.fingerprint,
-                          run_id=r.run_id, table1=r.table1.to_dict() if r.table1 else None,
-                          train_seconds=round(r.seconds, 3), graphs_per_s=round(r.graphs_per_s, 2),
-                          crops_per_s=round(r.crops_per_s, 1),
-                          final_loss=float(sum(r.losses[-tc.batches_per_epoch:]) / max(1, len(r.losses[-tc.batches_per_epoch:]))),
-                          checkpoint_sha256=file_digest(ckpt))
-        d = dict(rec.__dict__)
-        d.pop("reused")
-        atomic_write_text(rec_path, json.dumps(d, indent=1, sort_keys=True) + "\n")
-        records.append(rec)
-    return records
+            base = prepared.get(config.text_encoder)  # one read and featurisation per text encoder
+            data = prepare_data(data_dir, config, features, tc.device, base=base)  # (re)writes the caches
+            damaged -= set(caches)
+            if data.pooled_backbone is None:
+                prepared[config.text_encoder] = data
+            if old is not None:
+                continue
+            step_cb = (lambda s, n, m, _name=name: progress(_name, s, n)) if progress else None
+            r = train_model(data, config, tc, ckpt, mlflow_uri(profile), experiment=f"hms-{profile.name}", name=name,
+                            progress=step_cb)
+            losses = r.losses[-tc.batches_per_epoch:]
+            rec = ModelRecord(name=name, model=config.to_dict(), training=tc.to_dict(), data_fingerprint=info.fingerprint,
+                              run_id=r.run_id, table1=r.table1.to_dict() if r.table1 else None,
+                              train_seconds=round(r.seconds, 3), graphs_per_s=round(r.graphs_per_s, 2),
+                              crops_per_s=round(r.crops_per_s, 1),
+                              final_loss=float(sum(losses) / max(1, len(losses))), checkpoint_sha256=file_digest(ckpt))
+            _write_model(profile, rec)
+            records.append(rec)
+    order = {n: k for k, n in enumerate(profile.training.models)}
+    return sorted(records, key=lambda r: order[r.name])
+
+
+def check_models(profile: Profile) -> tuple[list[str], dict]:
+    """``files_intact`` of trained_models: every model's record, checkpoint and stats-free files
+    against their record (made from the current config, schedule and data), and every feature
+    cache against its own; (problems, summary)."""
+    from hms.learning.config import model_config_of
+    from hms.learning.data import dataset_info
+
+    hint = f"rerun trained_models (hms run --profile {profile.name} --select trained_models) to regenerate it"
+    tc = _train_config(profile)
+    info = dataset_info(dataset_dir(profile))
+    problems, files = [], 0
+    for name, spec in profile.training.models.items():
+        rec_path, _ = model_paths(profile, name)
+        digest = model_digest(model_config_of(spec).to_dict(), tc.to_dict(), info.fingerprint)
+        problems += [f"{p}: {hint}" for p in verify_record(rec_path, digest)]
+        files += len(record_files(rec_path))
+    caches = feature_caches(profile)
+    for c in caches:
+        problems += [f"{p}: {hint}" for p in verify_record(c)]
+    return problems, {"models": len(profile.training.models), "files": files, "feature_caches": len(caches)}
 
 
 def paper_table1() -> dict:
@@ -230,22 +330,30 @@ def write_table1(profile: Profile, df) -> dict[str, Path]:
         index=False, na_rep="--", float_format="%.1f", escape=True,
         caption=f"Table I on the {profile.name} profile: accuracy (\\%) on the test split, balanced pairs, threshold 0.5",
         label="tab:table1")
-    return write_table_files(tables_dir(profile), "table1", df.to_csv(index=False),
-                             f"# Table I ({profile.name})\n\n" + table_markdown(df) + "\n", tex)
+    paths = write_table_files(tables_dir(profile), "table1", df.to_csv(index=False),
+                              f"# Table I ({profile.name})\n\n" + table_markdown(df) + "\n", tex)
+    write_record(paths["csv"], paths.values(), "", "tables/table1")  # tables/table1.files.json
+    return paths
+
+
+def check_table(profile: Profile, stem: str, asset: str) -> tuple[list[str], dict]:
+    """``files_intact`` of a table's asset: its files (``tables/<stem>.*``) against
+    ``tables/<stem>.files.json``; (problems, summary)."""
+    output = tables_dir(profile) / (f"{stem}.md" if stem == "tables" else f"{stem}.csv")
+    hint = f"rerun {asset} (hms run --profile {profile.name} --select {asset}) to regenerate it"
+    return [f"{p}: {hint}" for p in verify_record(output)], {"files": len(record_files(output))}
 
 
 def load_records(profile: Profile) -> list[ModelRecord]:
-    """The records of the profile's models, as the training stage wrote them."""
+    """The records of the profile's models, as the training stage wrote them, each checked
+    against the record of its files (a damaged or edited one is refused by name)."""
     out = []
     for name in profile.training.models:
-        path = models_dir(profile) / f"{name}.json"
+        path, _ = model_paths(profile, name)
         if not path.exists():
             raise FileNotFoundError(f"{path} is missing: materialise trained_models first "
                                     f"(hms run --profile {profile.name} --select trained_models)")
-        try:
-            out.append(ModelRecord(**json.loads(path.read_text())))
-        except (ValueError, TypeError) as e:
-            raise ValueError(f"{path} is corrupt ({e}); delete it and rerun to retrain that model") from None
+        out.append(_read_model(profile, name))
     return out
 
 

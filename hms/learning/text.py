@@ -29,6 +29,7 @@ from hms.config import ConfigError
 from hms.learning.config import TEXT_ENCODERS
 from hms.npz import load_npz, save_npz
 from hms.scene_graph import House
+from hms.shards import require_intact, verify_record, write_record
 
 #: the label of every shelf node (the authors' code gives all shelves the word "shelf")
 SHELF_TEXT = "shelf"
@@ -164,8 +165,15 @@ def dataset_texts(houses: Iterable[House]) -> list[str]:
     return sorted(texts)
 
 
-def _read_cache(path: Path, encoder: str) -> dict[str, tuple[np.ndarray, list[str]]]:
+def _read_cache(path: Path, encoder: str, strict: bool = False) -> dict[str, tuple[np.ndarray, list[str]]]:
+    """The cache's entries; a cache whose bytes differ from its record (``<name>.files.json``) is
+    refused naming the file with ``strict`` (a reader), else treated as empty (its writer
+    encodes every text again and rewrites it)."""
     if not path.exists():
+        return {}
+    if verify_record(path):
+        if strict:
+            require_intact(path, "rerun the stage that writes it (a plain hms run regenerates it)")
         return {}
     a = load_npz(path)
     if str(a["encoder"].reshape(-1)[0]) != encoder:  # hms.npz stores 0-d arrays as 1-d
@@ -181,6 +189,7 @@ def _write_cache(path: Path, encoder: str, dim: int, entries: dict[str, tuple[np
         "vectors": np.stack([entries[t][0] for t in texts]).astype(np.float32) if texts else np.zeros((0, dim), np.float32),
         "oov": np.array([" ".join(entries[t][1]) for t in texts], dtype=str),
     })
+    write_record(path, [], encoder, f"features/{path.stem}")
 
 
 def text_vectors(texts: Iterable[str], encoder: str, cache: Path | None = None) -> TextVectors:
@@ -203,7 +212,7 @@ def text_vectors(texts: Iterable[str], encoder: str, cache: Path | None = None) 
 
 def cached_text_vectors(cache: Path, encoder: str) -> TextVectors:
     """Every vector a cache holds, encoding nothing (a worker reading what its stage built)."""
-    entries = _read_cache(Path(cache), encoder)
+    entries = _read_cache(Path(cache), encoder, strict=True)
     if not entries:
         raise FileNotFoundError(f"{cache}: no {encoder} text vectors; rebuild them (rerun the stage)")
     dim = len(next(iter(entries.values()))[0])

@@ -9,13 +9,18 @@ Two steps, so that variants share the expensive part:
    loss -> step, logging per-step loss and accuracy to MLflow, then Table I on the test split,
    the checkpoint written and attached to the run.
 
-Seeded: the model's initial weights, dropout, the sampler and the volume jitter all draw from the
-seed, so the same seed gives the same loss curve on the CPU (at the same thread count).
+Deterministic on the CPU: the model's initial weights, dropout, the sampler and the volume
+jitter all draw from the seed, and torch computes on a fixed number of intra-op threads
+(``training.threads``, 1 by default), so the same seed gives the same losses and weights bit for
+bit, run after run, whatever else the machine is doing; an interrupted run resumes from its
+last epoch to the same bytes. Why one thread: with two, the loss curve parts within a few
+hundred steps whenever another process competes for a core (docs/ARCHITECTURE.md, "Determinism").
 """
 
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
@@ -36,6 +41,7 @@ from hms.learning.model import HMSModel
 from hms.learning.sampler import Sampler
 from hms.learning.text import TextVectors, build_text_vectors
 from hms.npz import load_npz, save_npz
+from hms.shards import record_path, verify_record, write_record
 
 ProgressFn = Callable[[int, int, dict], None]  # step, steps, metrics
 
@@ -54,6 +60,18 @@ class PreparedData:
     seconds: dict | None = None  # time of each preparation step
 
 
+@contextmanager
+def torch_threads(n: int | None):
+    """torch's intra-op thread count set to ``n`` inside the block (None: left as it is)."""
+    old = torch.get_num_threads()
+    if n:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
+
+
 def resolve_device(name: str) -> torch.device:
     if name == "cuda" and not torch.cuda.is_available():
         raise ConfigError("training.device: 'cuda' was asked for but torch sees no CUDA device "
@@ -68,7 +86,7 @@ def _pooled_features(graphs: list[GraphFeatures], config: ModelConfig, info: Dat
     """Attach a frozen backbone's pooled features of every crop; cached per dataset fingerprint."""
     keys = [f"{g.house_id}/{o}" for g in graphs for o in g.obj_ids]
     feats = None
-    if cache is not None and cache.exists():
+    if cache is not None and cache.exists() and not verify_record(cache):  # a damaged cache is computed again
         a = load_npz(cache)
         meta = {k: a[k].reshape(-1)[0] for k in ("fingerprint", "backbone", "image_size")}  # stored 1-d
         if (str(meta["fingerprint"]), str(meta["backbone"]), int(meta["image_size"])) == \
@@ -86,6 +104,7 @@ def _pooled_features(graphs: list[GraphFeatures], config: ModelConfig, info: Dat
             save_npz(cache, {"fingerprint": np.array(info.fingerprint), "backbone": np.array(config.backbone),
                              "image_size": np.array(config.image_size), "keys": np.array(keys, dtype=str),
                              "features": feats.astype(np.float16)})
+            write_record(cache, [], info.fingerprint, f"features/{cache.stem}")
             feats = feats.astype(np.float16).astype(np.float32)  # what a later run reads back
     out, k = [], 0
     for g in graphs:
@@ -194,13 +213,15 @@ def save_resume_state(path: Path, state: dict, config: ModelConfig, tc: TrainCon
     buf = io.BytesIO()
     torch.save({"format": "hms-resume-1", "model_config": config.to_dict(), "train_config": tc.to_dict(),
                 "data_fingerprint": info.fingerprint, **state}, buf)
+    record_path(path).unlink(missing_ok=True)
     atomic_write_bytes(path, buf.getvalue())
+    write_record(path, [], info.fingerprint, f"resume/{path.stem}")  # last: a state without it is not used
 
 
 def load_resume_state(path: Path, config: ModelConfig, tc: TrainConfig, info) -> dict | None:
     """The saved state if it belongs to this model, schedule and data; None otherwise (or when it
     is unreadable: the run then starts over, it never resumes from a broken file)."""
-    if not path.exists():
+    if not path.exists() or verify_record(path):  # no record, or other bytes than written: start over
         return None
     try:
         saved = torch.load(path, map_location="cpu", weights_only=True)  # tensors and plain values only: never runs code
@@ -227,10 +248,15 @@ def train_model(data: PreparedData, config: ModelConfig, train_config: TrainConf
     if config.frozen_backbone and config.uses_images and data.pooled_backbone != config.backbone:
         raise ValueError(f"train_model: the data carries no pooled {config.backbone} features; "
                          "prepare it with this config")
-    old_threads = torch.get_num_threads()
-    if tc.threads:
-        torch.set_num_threads(tc.threads)
-    name = name or run_name(config)
+    with torch_threads(tc.threads):  # a fixed count: the same floats whatever the load (module docstring)
+        return _train(data, config, tc, device, checkpoint, tracking_uri, experiment, name or run_name(config),
+                      evaluate, progress)
+
+
+def _train(data: PreparedData, config: ModelConfig, tc: TrainConfig, device: torch.device, checkpoint: Path,
+           tracking_uri: str | None, experiment: str | None, name: str, evaluate: bool,
+           progress: ProgressFn | None) -> TrainResult:
+    """The loop of :func:`train_model` (validated arguments, threads set)."""
     tracker = None
     try:
         torch.manual_seed(tc.seed)
@@ -301,6 +327,7 @@ def train_model(data: PreparedData, config: ModelConfig, train_config: TrainConf
         table = evaluate_model(model, data.test, tc.eval_seed, tc.eval_draws, tc.bootstrap) if evaluate and data.test else None
         save_checkpoint(checkpoint, model, data.info, tc.to_dict())
         state_path.unlink(missing_ok=True)  # finished: nothing to resume
+        record_path(state_path).unlink(missing_ok=True)
         last = max(1, tc.batches_per_epoch)
         final = {"final/train_loss": float(np.mean(losses[-last:])),
                  "final/train_container_accuracy": float(np.mean(pacc[-last:])),
@@ -320,8 +347,6 @@ def train_model(data: PreparedData, config: ModelConfig, train_config: TrainConf
         if tracker:
             tracker.end("FAILED")
         raise
-    finally:
-        torch.set_num_threads(old_threads)
 
 
 def train_variant(dataset_dir: Path, config: ModelConfig, train_config: TrainConfig, checkpoint: Path,

@@ -30,7 +30,7 @@ from typing import Callable
 from hms.config import Profile
 from hms.paths import assets_dir, profile_dir
 from hms.search.names import FIXED_CONTAINER_POLICIES, OBJECT_POLICY_MODEL
-from hms.shards import FILES, Shard, StageResult, run_shards
+from hms.shards import FILES, Shard, StageResult, kept_file, run_shards
 
 #: the stage's own files besides the shard files (for pruning stale ones)
 SEARCH_FILES = ("figures/example_*.png", "episodes/*/*.mcap", "episodes/*/*.rrd")
@@ -104,8 +104,11 @@ def _test_rows(profile: Profile) -> list[dict]:
     return list(read_json(index)["test"])
 
 
-def search_shards(profile: Profile) -> list[Shard]:
+def search_shards(profile: Profile, verify_models: bool = True) -> list[Shard]:
+    """The stage's shards; with ``verify_models`` every checkpoint they use is first checked
+    against its model's record (a damaged one is refused by name: rerun trained_models)."""
     from hms.learning.stage import models_dir
+    from hms.shards import require_intact
 
     plan = plan_pairs(profile)
     rows = _test_rows(profile)
@@ -116,6 +119,9 @@ def search_shards(profile: Profile) -> list[Shard]:
         if not p.exists():
             raise FileNotFoundError(f"{p} is missing: materialise trained_models first "
                                     f"(hms run --profile {profile.name} --select trained_models)")
+        if verify_models:  # never search with a checkpoint whose bytes are not those training wrote
+            require_intact(p.with_suffix(".json"), f"rerun trained_models (hms run --profile {profile.name} "
+                                                   "--select trained_models) to train it again")
         ckpts.append(p)
     k = profile.search.houses_per_shard
     priors = assets_dir() / profile.generation.priors_train
@@ -216,8 +222,12 @@ def _search_worker(shard: Shard) -> dict:
 
                         t_log = time.perf_counter()
                         mcap, rrd = log_paths(profile, house.id, row, col)
-                        write_mcap(recorder.timeline, mcap)
-                        write_rrd(recorder.timeline, rrd)
+                        # a shard run again (another of its files damaged) keeps the intact logs of
+                        # its unchanged episodes: Rerun's recordings are not byte-reproducible
+                        if not kept_file(mcap):
+                            write_mcap(recorder.timeline, mcap)
+                        if not kept_file(rrd):
+                            write_rrd(recorder.timeline, rrd)
                         logs += [mcap, rrd]
                         stats["logged_episodes"] += 1
                         stats["log_bytes/mcap"] += mcap.stat().st_size
@@ -279,8 +289,12 @@ def load_episodes(profile: Profile):
 
     from hms.io import read_record
 
+    from hms.shards import require_intact
+
     rows = []
-    for s in search_shards(profile):
+    for s in search_shards(profile, verify_models=False):
+        require_intact(s.output, f"rerun search_episodes (hms run --profile {profile.name} --select search_episodes) "
+                                 "to regenerate its shard", s.input_digest())
         rows += read_record(s.output, lambda d: d["episodes"], "search shard")
     df = pd.DataFrame(rows)
     return df

@@ -15,7 +15,7 @@ from typing import Callable
 from hms.config import Profile
 from hms.search.evaluate import load_episodes, plan_pairs, run_evaluation, search_dir
 from hms.search.table2 import build_table2, tables_dir, write_table2
-from hms.shards import StageResult
+from hms.shards import StageResult, write_record
 
 
 @dataclass
@@ -52,4 +52,5 @@ def build_profile_table2(profile: Profile):
     paths = write_table2(profile, df)
     paths["figure4"] = figure4(episodes, list(plan.rows), list(plan.columns), tables_dir(profile) / "figure4.png",
                                f"Found within x actions ({profile.name}, {episodes['house'].nunique()} test graphs)")
+    write_record(paths["csv"], paths.values(), "", "tables/table2")  # tables/table2.files.json
     return df, paths

@@ -62,15 +62,19 @@ def table2(context: AssetExecutionContext, hms: HMSProfile) -> MaterializeResult
 
 
 @asset_check(asset="search_episodes", name="files_intact", description="Every file of the search stage (episode "
-             "shards, episode logs, Figure 5 examples) exists with the sha256 its shard's record lists; a missing or "
+             "shards, episode logs, Figure 5 examples, the episode index) exists with the sha256 its shard's record lists; a missing or "
              "corrupt file is named, and a plain rerun regenerates exactly its shard.")
 def search_files_intact(hms: HMSProfile) -> AssetCheckResult:
     from hms.search.evaluate import search_shards
     from hms.shards import verify_shards
 
+    from hms.episodes.index import index_path
+    from hms.shards import verify_record
+
     profile = hms.load()
-    problems, summary = verify_shards(search_shards(profile), f"rerun search_episodes (hms run --profile {profile.name} "
-                                                               "--select search_episodes) to regenerate its shard")
+    hint = f"rerun search_episodes (hms run --profile {profile.name} --select search_episodes)"
+    problems, summary = verify_shards(search_shards(profile, verify_models=False), f"{hint} to regenerate its shard")
+    problems += [f"{p}: {hint} to rewrite it" for p in verify_record(index_path(profile))]
     return AssetCheckResult(passed=not problems, severity=AssetCheckSeverity.ERROR, metadata={
         "problems": len(problems),
         "first_problems": MetadataValue.md("\n".join(f"- {p}" for p in problems[:20]) or "none"),

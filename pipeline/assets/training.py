@@ -37,8 +37,11 @@ def trained_models(context: AssetExecutionContext, hms: HMSProfile) -> Materiali
     rows = ["| model | reused | train s | graphs/s | crops/s | final loss | MLflow run |",
             "| --- | --- | ---: | ---: | ---: | ---: | --- |"]
     for r in records:
-        rows.append(f"| {r.name} | {'yes' if r.reused else 'no'} | {r.train_seconds:.1f} | {r.graphs_per_s:.1f} | "
-                    f"{r.crops_per_s:.0f} | {r.final_loss:.3f} | {r.run_id or ''} |")
+        def num(v, fmt):
+            return "" if v is None else format(v, fmt)
+
+        rows.append(f"| {r.name} | {'yes' if r.reused else 'no'} | {num(r.train_seconds, '.1f')} | "
+                    f"{num(r.graphs_per_s, '.1f')} | {num(r.crops_per_s, '.0f')} | {r.final_loss:.3f} | {r.run_id or ''} |")
     return MaterializeResult(metadata={
         "profile": profile.name,
         "schedule": profile.training.schedule,
