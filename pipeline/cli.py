@@ -386,10 +386,14 @@ def cmd_tables(args) -> int:
     d = tables_dir(profile)
     name = {"both": "tables.md", "1": "table1.md", "2": "table2.md"}[args.table]
     path = d / name
+    asset = {"both": "paper_tables", "1": "table1", "2": "table2"}[args.table]
     if not path.exists():
-        asset = {"both": "paper_tables", "1": "table1", "2": "table2"}[args.table]
         raise FileNotFoundError(f"{path} is missing: materialise {asset} first (hms run --profile {profile.name} "
                                 f"--select '*{asset}')")
+    from hms.shards import require_intact
+
+    stem = {"both": "tables.md", "1": "table1.csv", "2": "table2.csv"}[args.table]  # whose record lists it
+    require_intact(d / stem, f"rerun {asset} (hms run --profile {profile.name} --select {asset}) to write it again")
     print(path.read_text().rstrip())
     print(f"\n(CSV, LaTeX and Figure 4 beside it: {d})", file=sys.stderr)
     return 0

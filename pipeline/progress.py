@@ -1,5 +1,6 @@
-"""Progress of sharded stages: Dagster log lines (at most ~20 per stage) and, under ``hms run``,
-a progress bar on the terminal (``HMS_PROGRESS_BAR=1``)."""
+"""Progress of the long stages: Dagster log lines and, under ``hms run``, progress bars on the
+terminal (``HMS_PROGRESS_BAR=1``): per shard for the sharded stages (generation, the search), per
+step of each model for training."""
 
 from __future__ import annotations
 
@@ -26,5 +27,62 @@ def log_progress(context, stage: str):
         if done in (0, total) or pct >= last["pct"] + 5:
             last["pct"] = pct
             context.log.info(f"{stage}: {done}/{total} shards ({pct}%) {message}")
+
+    return report
+
+
+#: a Dagster log line at least this often while a long step runs (the terminal's bar moves anyway)
+LOG_EVERY_S = 30.0
+
+
+def training_progress(context, models: list[str]):
+    """Progress of the training stage, ``report(name, step, steps, metrics)``: under ``hms run`` a
+    bar per model on the terminal (which model of how many, step of steps, loss, elapsed and
+    remaining time), and a Dagster log line with the same figures at the start and end of each
+    model, every 10% and at least every 30 s. ``report(name, 0, 0, {"reused": True})``: a model
+    whose files are intact and current, not trained again."""
+    import time
+
+    use_bar = os.environ.get("HMS_PROGRESS_BAR") == "1"
+    state: dict = {"name": None, "bar": None, "t0": 0.0, "last_log": 0.0, "last_pct": -100}
+    n = len(models)
+
+    def report(name: str, step: int, steps: int, metrics: dict) -> None:
+        k = models.index(name) + 1 if name in models else 0
+        head = f"trained_models: model {k}/{n} {name}"
+        if metrics.get("reused"):
+            context.log.info(f"{head}: reused (its files are intact and made from the current config and data)")
+            return
+        now = time.monotonic()
+        phase = metrics.get("phase")
+        if phase:  # a step before the training loop (a frozen backbone's feature pass): its own bar
+            name, head = f"{name} {phase}", f"{head} {phase}"
+        if state["name"] != name:
+            if state["bar"] is not None:
+                state["bar"].close()
+            state.update(name=name, t0=now, last_log=0.0, last_pct=-100, bar=None)
+            if use_bar:
+                from tqdm import tqdm
+
+                state["bar"] = tqdm(desc=f"trained_models {k}/{n} {name}", total=steps, unit="crop" if phase else "step",
+                                    leave=True, dynamic_ncols=True)
+        loss = metrics.get("train/loss")
+        if state["bar"] is not None:
+            bar = state["bar"]
+            bar.update(step - bar.n)  # (not bar.n = step: the rate and the time left come from updates)
+            if loss is not None:
+                bar.set_postfix_str(f"loss {loss:.4f}")
+            bar.refresh()
+            if step == steps:
+                bar.close()
+                state["bar"] = None
+        elapsed = now - state["t0"]
+        pct = 100 * step // max(steps, 1)
+        if step in (1, steps) or pct >= state["last_pct"] + 10 or now - state["last_log"] >= LOG_EVERY_S:
+            state.update(last_pct=pct, last_log=now)
+            left = elapsed / step * (steps - step) if step else float("nan")
+            loss_text = f", loss {loss:.4f}" if loss is not None else ""
+            unit = "crops" if phase else "step"
+            context.log.info(f"{head}: {unit} {step}/{steps}{loss_text}, {elapsed:.0f} s elapsed, ~{left:.0f} s left")
 
     return report

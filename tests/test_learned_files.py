@@ -176,7 +176,7 @@ def _plain_rerun(root: Path) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=900, env=env)
 
 
-def test_every_fault_is_found_by_a_check_and_a_reader_and_a_plain_rerun_repairs_it(faulty_run, runs_dir):
+def test_every_fault_is_found_by_a_check_and_a_reader_and_a_plain_rerun_repairs_it(faulty_run, runs_dir, capsys):
     """Eleven faults at once, one per file kind: each is named by its asset's files_intact check and
     refused by the reader that loads it; one plain ``hms run`` then ends with the untouched run's
     bytes, training again only the damaged models and keeping the intact recordings."""
@@ -229,6 +229,11 @@ def test_every_fault_is_found_by_a_check_and_a_reader_and_a_plain_rerun_repairs_
         read_index(profile)
     with pytest.raises(CorruptFileError, match="shard-"):
         load_episodes(profile)
+    from pipeline.cli import main
+
+    assert main(["tables", "--profile", "ci", "--table", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "table1.md is corrupt" in err and len(err.strip().splitlines()) == 1, err
 
     proc = _plain_rerun(root)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -278,3 +283,27 @@ def test_a_damaged_resume_state_is_not_used(tmp_path):
     _flip(path, 0.6)  # inside the tensor's bytes: torch.load would read it without complaint
     assert torch.load(path, weights_only=True)["step"] == 2
     assert load_resume_state(path, cfg, tc, info) is None
+
+
+def test_hms_run_prints_training_and_search_progress(ci_run, runs_dir, tmp_path):
+    """On the terminal: a bar per model (which of how many, steps, loss) and the search's shards;
+    in the Dagster log: the same figures as lines."""
+    runs = tmp_path / "runs"
+    for part in ("objects", "layouts", "placements", "renders", "dataset"):
+        copy_tree(runs_dir / "ci" / part, runs / "ci" / part)
+    env = {**os.environ, "HMS_RUNS": str(runs)}
+    env.pop("HMS_DAGSTER_HOME", None)
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "run", "--profile", "ci", "--log-level", "INFO"],
+                          capture_output=True, text=True, timeout=900, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    err = proc.stderr.replace("\r", "\n")
+    import re
+
+    from hms.config import load_profile
+
+    models = list(load_profile("ci").training.models)
+    for k, name in enumerate(models, 1):  # the bar of every model, finished, with its loss
+        assert re.search(rf"trained_models {k}/{len(models)} {name}: 100%.*6/6 .*loss \d", err), (name, err[-3000:])
+        assert re.search(rf"trained_models: model {k}/{len(models)} {name}: step 6/6, loss \d.*s elapsed", err), name
+    assert re.search(r"trained_models \d/\d hms_frozen_efficientnet feature pass: 100%", err)
+    assert re.search(r"search_episodes: 100%.*1/1", err)

@@ -21,7 +21,9 @@ def test_ci_run_materialises_everything_and_checks_pass(ci_run):
     evaluations = [e.event_specific_data for e in ci_run.all_events if e.event_type_value == "ASSET_CHECK_EVALUATION"]
     assert {ev.asset_check_key.name for ev in evaluations} == {
         "library_complete", "layouts_valid", "placements_verified", "visibility_consistent", "split_rules", "files_intact"}
-    assert sum(ev.asset_check_key.name == "files_intact" for ev in evaluations) == 6  # one per sharded stage (search too)
+    intact = {ev.asset_check_key.asset_key.to_user_string() for ev in evaluations if ev.asset_check_key.name == "files_intact"}
+    assert intact == {"object_library", "storage_layouts", "object_placements", "renders", "dataset_split",
+                      "trained_models", "table1", "search_episodes", "table2", "paper_tables"}  # every asset's files
     assert all(ev.passed for ev in evaluations), [(ev.asset_check_key.name, ev.metadata) for ev in evaluations]
 
 

@@ -177,13 +177,17 @@ class CropEncoder(nn.Module):
 
 
 @torch.inference_mode()
-def backbone_features(encoder: CropEncoder, crops: torch.Tensor, batch: int = 32) -> torch.Tensor:
+def backbone_features(encoder: CropEncoder, crops: torch.Tensor, batch: int = 32, progress=None) -> torch.Tensor:
     """Pooled features of every crop in chunks (the frozen mode's one feature pass). Small
     chunks stay in cache: EfficientNet-Lite0 at 64 px on 2 threads ran ~1000 crops/s in chunks
-    of 32, ~550 in chunks of 256."""
+    of 32, ~550 in chunks of 256. ``progress(done, total)`` after every 64 chunks and at the end."""
     was = encoder.backbone.training
     encoder.backbone.eval()
     device = next(encoder.parameters()).device
-    out = [encoder.backbone(normalise_crops(crops[i : i + batch].to(device))).cpu() for i in range(0, len(crops), batch)]
+    out = []
+    for k, i in enumerate(range(0, len(crops), batch)):
+        out.append(encoder.backbone(normalise_crops(crops[i : i + batch].to(device))).cpu())
+        if progress and (k % 64 == 63 or i + batch >= len(crops)):
+            progress(min(i + batch, len(crops)), len(crops))
     encoder.backbone.train(was)
     return torch.cat(out) if out else torch.zeros((0, encoder.feature_dim))

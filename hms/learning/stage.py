@@ -150,7 +150,13 @@ def feature_caches(profile: Profile) -> list[Path]:
     return sorted(d.glob("*.npz")) if d.is_dir() else []
 
 
-def train_profile_models(profile: Profile, progress: Callable[[str, int, int], None] | None = None) -> list[ModelRecord]:
+#: ``progress(model name, step, steps, metrics)`` of the training stage; ``(name, 0, 0,
+#: {"reused": True})`` for a model that is not trained again, ``(name, crops done, crops,
+#: {"phase": "feature pass"})`` during a frozen backbone's feature pass
+TrainProgress = Callable[[str, int, int, dict], None]
+
+
+def train_profile_models(profile: Profile, progress: TrainProgress | None = None) -> list[ModelRecord]:
     """Train every model of ``profile.training.models`` on the profile's dataset (reusing those
     whose files are intact and made from the same config, schedule and data), each an MLflow
     run; return their records. Damaged feature caches are computed again, whether or not a
@@ -189,16 +195,19 @@ def train_profile_models(profile: Profile, progress: Callable[[str, int, int], N
             if old is not None:
                 old.reused = True
                 records.append(old)
+                if progress:
+                    progress(name, 0, 0, {"reused": True})
                 if not any(c in damaged for c in caches):
                     continue
             base = prepared.get(config.text_encoder)  # one read and featurisation per text encoder
-            data = prepare_data(data_dir, config, features, tc.device, base=base)  # (re)writes the caches
+            passes = (lambda d, t, _name=name: progress(_name, d, t, {"phase": "feature pass"})) if progress else None
+            data = prepare_data(data_dir, config, features, tc.device, base=base, progress=passes)  # (re)writes caches
             damaged -= set(caches)
             if data.pooled_backbone is None:
                 prepared[config.text_encoder] = data
             if old is not None:
                 continue
-            step_cb = (lambda s, n, m, _name=name: progress(_name, s, n)) if progress else None
+            step_cb = (lambda s, n, m, _name=name: progress(_name, s, n, m)) if progress else None
             r = train_model(data, config, tc, ckpt, mlflow_uri(profile), experiment=f"hms-{profile.name}", name=name,
                             progress=step_cb)
             losses = r.losses[-tc.batches_per_epoch:]

@@ -82,7 +82,7 @@ def resolve_device(name: str) -> torch.device:
 
 
 def _pooled_features(graphs: list[GraphFeatures], config: ModelConfig, info: DatasetInfo, cache: Path | None,
-                     device: torch.device, batch: int = 32) -> tuple[list[GraphFeatures], float]:
+                     device: torch.device, batch: int = 32, progress=None) -> tuple[list[GraphFeatures], float]:
     """Attach a frozen backbone's pooled features of every crop; cached per dataset fingerprint."""
     keys = [f"{g.house_id}/{o}" for g in graphs for o in g.obj_ids]
     feats = None
@@ -99,7 +99,7 @@ def _pooled_features(graphs: list[GraphFeatures], config: ModelConfig, info: Dat
         enc = CropEncoder(config.backbone, config.image_size, frozen=True).to(device)
         crops = [g.obj_crop for g in graphs if g.obj_crop is not None]
         allc = torch.from_numpy(np.concatenate(crops)) if crops else torch.zeros((0, config.image_size, config.image_size, 3), dtype=torch.uint8)
-        feats = backbone_features(enc, allc, batch).numpy()
+        feats = backbone_features(enc, allc, batch, progress).numpy()
         if cache is not None:
             save_npz(cache, {"fingerprint": np.array(info.fingerprint), "backbone": np.array(config.backbone),
                              "image_size": np.array(config.image_size), "keys": np.array(keys, dtype=str),
@@ -114,10 +114,11 @@ def _pooled_features(graphs: list[GraphFeatures], config: ModelConfig, info: Dat
 
 
 def prepare_data(dataset_dir: Path, config: ModelConfig, cache_dir: Path | None = None,
-                 device: str = "cpu", base: PreparedData | None = None) -> PreparedData:
+                 device: str = "cpu", base: PreparedData | None = None, progress=None) -> PreparedData:
     """Read and featurise ``dataset_dir`` for ``config``. Caches (text vectors, pooled crop
     features) go to ``cache_dir`` (default ``<dataset_dir>/../features``). ``base``: data
-    already prepared for the same text encoder, reused (only pooled features are added)."""
+    already prepared for the same text encoder, reused (only pooled features are added).
+    ``progress(done, total)``: the crops of a frozen backbone's feature pass (when it runs)."""
     config.validate()
     dataset_dir = Path(dataset_dir)
     cache_dir = Path(cache_dir) if cache_dir else dataset_dir.parent / "features"
@@ -141,7 +142,7 @@ def prepare_data(dataset_dir: Path, config: ModelConfig, cache_dir: Path | None 
     if config.uses_images and config.frozen_backbone and data.pooled_backbone != config.backbone:
         dev = resolve_device(device)
         cache = cache_dir / f"pooled_{config.backbone}_{config.image_size}px.npz"
-        both, secs = _pooled_features(data.train + data.test, config, data.info, cache, dev)
+        both, secs = _pooled_features(data.train + data.test, config, data.info, cache, dev, progress=progress)
         n = len(data.train)
         data = replace(data, train=both[:n], test=both[n:], pooled_backbone=config.backbone,
                        seconds={**(data.seconds or {}), "pooled_features": secs})

@@ -12,6 +12,7 @@ from hms.learning.stage import (
     train_profile_models,
     write_table1,
 )
+from pipeline.progress import training_progress
 from pipeline.resources import HMSProfile
 
 
@@ -24,15 +25,7 @@ from pipeline.resources import HMSProfile
 )
 def trained_models(context: AssetExecutionContext, hms: HMSProfile) -> MaterializeResult:
     profile = hms.load()
-    last = {}
-
-    def progress(name: str, step: int, steps: int) -> None:
-        pct = 100 * step // steps
-        if step == steps or pct >= last.get(name, -100) + 20:
-            last[name] = pct
-            context.log.info(f"trained_models: {name} step {step}/{steps}")
-
-    records = train_profile_models(profile, progress)
+    records = train_profile_models(profile, training_progress(context, list(profile.training.models)))
     text = text_report(profile)
     rows = ["| model | reused | train s | graphs/s | crops/s | final loss | MLflow run |",
             "| --- | --- | ---: | ---: | ---: | ---: | --- |"]
