@@ -269,6 +269,23 @@ def test_a_kill_between_a_checkpoint_and_its_record_trains_again_to_the_same_byt
     assert (root / "models" / "hms.stats.json").exists()
 
 
+def test_a_deleted_feature_cache_is_named_and_made_again_though_no_model_trains(faulty_run, runs_dir):
+    from hms.config import load_profile
+    from hms.contents import differences, run_contents
+    from hms.learning.stage import check_models, train_profile_models
+
+    root = faulty_run
+    pooled = next((root / "features").glob("pooled_*.npz"))
+    pooled.unlink()
+    profile = load_profile("ci")
+    assert any(f"{pooled} is missing" in p for p in check_models(profile)[0])
+    assert all(r.reused for r in train_profile_models(profile))
+    assert pooled.exists() and not check_models(profile)[0]
+    a = run_contents(runs_dir / "ci")
+    b = run_contents(root)
+    assert not [k for k in differences(a, b) if k.startswith(("features/", "models/"))]
+
+
 def test_a_damaged_resume_state_is_not_used(tmp_path):
     from hms.learning.config import ModelConfig, TrainConfig
     from hms.learning.data import DatasetInfo

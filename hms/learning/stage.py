@@ -150,6 +150,16 @@ def feature_caches(profile: Profile) -> list[Path]:
     return sorted(d.glob("*.npz")) if d.is_dir() else []
 
 
+def model_caches(profile: Profile, config) -> list[Path]:
+    """The feature caches a model's training reads: its encoder's text vectors and, for a frozen
+    backbone, the pooled features of every crop."""
+    d = profile_dir(profile.name) / "features"
+    caches = [d / f"text_{config.text_encoder}.npz"]
+    if config.uses_images and config.frozen_backbone:
+        caches.append(d / f"pooled_{config.backbone}_{config.image_size}px.npz")
+    return caches
+
+
 #: ``progress(model name, step, steps, metrics)`` of the training stage; ``(name, 0, 0,
 #: {"reused": True})`` for a model that is not trained again, ``(name, crops done, crops,
 #: {"phase": "feature pass"})`` during a frozen backbone's feature pass
@@ -180,25 +190,35 @@ def train_profile_models(profile: Profile, progress: TrainProgress | None = None
     features = profile_dir(profile.name) / "features"
     damaged = {c for c in feature_caches(profile) if verify_record(c)}
     records, prepared = [], {}
+    # one text encoder's models one after the other, so that its featurised data (the crops of
+    # every graph: most of the stage's memory) is let go before the next encoder's is made; the
+    # order changes no bytes (every model draws from its own seeded streams)
+    models = list(profile.training.models.items())
+    first = {}
+    for k, (_, spec) in enumerate(models):
+        first.setdefault(spec.text_encoder, k)
+    models.sort(key=lambda item: first[item[1].text_encoder])
     with torch_threads(tc.threads):  # the feature passes too: the same floats whatever the load
-        for name, spec in profile.training.models.items():
+        for name, spec in models:
+            for enc in [e for e in prepared if e != spec.text_encoder]:
+                del prepared[enc]  # no later model reads it
+                data = None
+                release_memory()
             config = model_config_of(spec)
             digest = model_digest(config.to_dict(), tc.to_dict(), info.fingerprint)
-            rec_path, ckpt = model_paths(profile, name)
+            ckpt = model_paths(profile, name)[1]
             try:
                 old = _read_model(profile, name, digest)
             except (ValueError, FileNotFoundError):
                 old = None  # missing, damaged or made from other inputs: train it (again)
-            caches = [features / f"text_{config.text_encoder}.npz"]
-            if config.uses_images and config.frozen_backbone:
-                caches.append(features / f"pooled_{config.backbone}_{config.image_size}px.npz")
+            caches = model_caches(profile, config)
             if old is not None:
                 old.reused = True
                 records.append(old)
                 if progress:
                     progress(name, 0, 0, {"reused": True})
-                if not any(c in damaged for c in caches):
-                    continue
+                if not any(c in damaged or not c.exists() for c in caches):
+                    continue  # else its caches are made again (a plain rerun repairs them too)
             base = prepared.get(config.text_encoder)  # one read and featurisation per text encoder
             passes = (lambda d, t, _name=name: progress(_name, d, t, {"phase": "feature pass"})) if progress else None
             data = prepare_data(data_dir, config, features, tc.device, base=base, progress=passes)  # (re)writes caches
@@ -218,8 +238,26 @@ def train_profile_models(profile: Profile, progress: TrainProgress | None = None
                               final_loss=float(sum(losses) / max(1, len(losses))), checkpoint_sha256=file_digest(ckpt))
             _write_model(profile, rec)
             records.append(rec)
+    prepared.clear()
+    data = None
+    release_memory()
     order = {n: k for k, n in enumerate(profile.training.models)}
     return sorted(records, key=lambda r: order[r.name])
+
+
+def release_memory() -> None:
+    """Hand what the stage freed back to the operating system. The stages after training run in
+    the same process (``hms run``'s in-process executor): without this, glibc's allocator keeps
+    the freed heap, and the search and tables inherit a training-sized process (measured on
+    quick: 1292 MB after the stage, 832 MB after this)."""
+    import ctypes
+    import gc
+
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc (macOS, musl): the allocator keeps it
+        pass
 
 
 def check_models(profile: Profile) -> tuple[list[str], dict]:
@@ -238,6 +276,8 @@ def check_models(profile: Profile) -> tuple[list[str], dict]:
         digest = model_digest(model_config_of(spec).to_dict(), tc.to_dict(), info.fingerprint)
         problems += [f"{p}: {hint}" for p in verify_record(rec_path, digest)]
         files += len(record_files(rec_path))
+    needed = {c for spec in profile.training.models.values() for c in model_caches(profile, model_config_of(spec))}
+    problems += [f"{c} is missing (a feature cache the models read): {hint}" for c in sorted(needed) if not c.exists()]
     caches = feature_caches(profile)
     for c in caches:
         problems += [f"{p}: {hint}" for p in verify_record(c)]

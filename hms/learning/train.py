@@ -14,7 +14,8 @@ jitter all draw from the seed, and torch computes on a fixed number of intra-op 
 (``training.threads``, 1 by default), so the same seed gives the same losses and weights bit for
 bit, run after run, whatever else the machine is doing; an interrupted run resumes from its
 last epoch to the same bytes. Why one thread: with two, the loss curve parts within a few
-hundred steps whenever another process competes for a core (docs/ARCHITECTURE.md, "Determinism").
+hundred steps whenever another process competes for a core (docs/ARCHITECTURE.md, "Deterministic
+training").
 """
 
 from __future__ import annotations
