@@ -137,7 +137,7 @@ def test_the_training_stage_marks_runs_a_kill_left_running(ci_run, ci_profile, r
     from hms.learning.stage import mlflow_uri, train_profile_models
 
     runs = tmp_path / "runs"
-    for part in ("dataset", "models", "mlflow"):
+    for part in ("dataset", "models", "mlflow", "features"):  # features: a missing cache is made again
         shutil.copytree(runs_dir / "ci" / part, runs / "ci" / part)
     monkeypatch.setenv("HMS_RUNS", str(runs))
     uri = mlflow_uri(ci_profile)
