@@ -229,6 +229,11 @@ def test_every_fault_is_found_by_a_check_and_a_reader_and_a_plain_rerun_repairs_
         read_index(profile)
     with pytest.raises(CorruptFileError, match="shard-"):
         load_episodes(profile)
+    from hms.episodes.replay import resolve_recording
+
+    with pytest.raises(CorruptFileError, match=flipped_rrd.name):
+        resolve_recording(profile, str(flipped_rrd))  # replay never opens a damaged recording
+    resolve_recording(profile, str(rrds[1]))  # an intact one opens
     from pipeline.cli import main
 
     assert main(["tables", "--profile", "ci", "--table", "1"]) == 2

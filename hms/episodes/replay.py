@@ -2,7 +2,8 @@
 
 An episode is named by its id (``test_00003__hms__hms``, the index's ``episode`` column) or by
 the path of its ``.rrd``; either must resolve to a file inside the runs directory (``runs/`` or
-``HMS_RUNS``): a path elsewhere, through ``..`` or a symbolic link, is refused. The viewer is the
+``HMS_RUNS``): a path elsewhere, through ``..`` or a symbolic link, is refused, and so is a
+recording whose bytes differ from those its search shard's record lists. The viewer is the
 ``rerun`` executable of the installed ``rerun-sdk``, so its version is the SDK's.
 """
 
@@ -40,7 +41,7 @@ def resolve_recording(profile: Profile, episode: str) -> Path:
                               f"file, which lies beside the episode's .mcap ({ids})")
         if not path.is_file():
             raise FileNotFoundError(f"{path} does not exist: give an episode id or the path of an existing .rrd ({ids})")
-        return path
+        return _verified(profile, path)
     df = read_index(profile)
     hit = df[df["episode"] == episode]
     if hit.empty:
@@ -53,6 +54,29 @@ def resolve_recording(profile: Profile, episode: str) -> Path:
     path = (profile_dir(profile.name) / row["rrd"]).resolve()
     if not path.is_relative_to(root) or not path.is_file():
         raise FileNotFoundError(f"{path}: the episode's recording is missing; rerun search_episodes to rewrite it")
+    return _verified(profile, path)
+
+
+def _verified(profile: Profile, path: Path) -> Path:
+    """``path``, refused (CorruptFileError) if a search shard's record of ``profile`` lists it
+    with other bytes than it has now (a recording damaged since it was written)."""
+    import json
+
+    from hms.shards import CorruptFileError, file_digest
+
+    search = (profile_dir(profile.name) / "search").resolve()
+    if not path.is_relative_to(search):
+        return path  # another profile's recording: its own records are not read here
+    rel = path.relative_to(search).as_posix()
+    for record in sorted(search.glob("shard-*.files.json")):
+        try:
+            want = json.loads(record.read_text())["files"].get(rel)
+        except (OSError, ValueError, KeyError, AttributeError):
+            continue
+        if want is not None and want != file_digest(path):
+            raise CorruptFileError(f"{path} is corrupt (its bytes differ from those {record.name} lists): rerun "
+                                   f"search_episodes (hms run --profile {profile.name} --select search_episodes) "
+                                   "to write it again")
     return path
 
 
