@@ -127,10 +127,11 @@ def _write_record(shard: "Shard", files) -> None:
     write_record(shard.output, files, shard.input_digest(), shard.name)
 
 
-def require_intact(output: Path, hint: str, expected_digest: str | None = None) -> None:
+def require_intact(output: Path, hint: str, expected_digest: str | None = None, output_only: bool = False) -> None:
     """For readers: raise :class:`CorruptFileError` naming the first damaged file of ``output``'s
-    record (missing, other bytes than written, no record), ending with ``hint`` (the fix)."""
-    problems = verify_record(output, expected_digest)
+    record (missing, other bytes than written, no record), ending with ``hint`` (the fix);
+    ``output_only``: see :func:`verify_record`."""
+    problems = verify_record(output, expected_digest, output_only)
     if problems:
         more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
         raise CorruptFileError(f"{problems[0]}{more}: {hint}")
@@ -149,14 +150,17 @@ def record_files(output: Path) -> list[Path]:
         return []
 
 
-def verify_record(output: Path, expected_digest: str | None = None) -> list[str]:
+def verify_record(output: Path, expected_digest: str | None = None, output_only: bool = False) -> list[str]:
     """Problems with a shard's files, all of them checked (none: the shard is intact): its record
     missing or unreadable, its output of other inputs than the record says, a listed file missing
-    or with other bytes than were written."""
+    or with other bytes than were written. ``output_only``: of the listed files only ``output``
+    (a reader that loads nothing else of the shard)."""
     rec = record_path(output)
     try:
         record = json.loads(rec.read_text())
         files, digest = dict(record["files"]), record["input_digest"]
+        if output_only:
+            files = {k: v for k, v in files.items() if k == Path(output).name}
     except FileNotFoundError:
         return [f"{rec} is missing (the record of the files of {output.name})"]
     except (OSError, ValueError, KeyError, TypeError):

@@ -293,8 +293,9 @@ def load_episodes(profile: Profile):
 
     rows = []
     for s in search_shards(profile, verify_models=False):
+        # the shard file only: its episode logs (284 MB of them on paper) are not read here
         require_intact(s.output, f"rerun search_episodes (hms run --profile {profile.name} --select search_episodes) "
-                                 "to regenerate its shard", s.input_digest())
+                                 "to regenerate its shard", s.input_digest(), output_only=True)
         rows += read_record(s.output, lambda d: d["episodes"], "search shard")
     df = pd.DataFrame(rows)
     return df
