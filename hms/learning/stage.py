@@ -249,7 +249,7 @@ def release_memory() -> None:
     """Hand what the stage freed back to the operating system. The stages after training run in
     the same process (``hms run``'s in-process executor): without this, glibc's allocator keeps
     the freed heap, and the search and tables inherit a training-sized process (measured on
-    quick: 1292 MB after the stage, 832 MB after this)."""
+    quick, before the models were grouped by encoder: 1183 MB after the stage, 739 MB after this)."""
     import ctypes
     import gc
 
