@@ -26,11 +26,12 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from hms.containers import load_container_models
+from hms.core.bullet import LIGHT_DIRECTION
+from hms.core.paths import assets_dir
 from hms.objects.catalogue import READERS, load_catalogue, load_sources, normalise, source_root
 from hms.objects.mesh_tools import MAX_VISUAL_FACES
-from hms.paths import assets_dir
-from hms.render import LIGHT_DIRECTION, Camera, shelf_camera
+from hms.vision.render import Camera, shelf_camera
+from hms.world.containers import load_container_models
 
 PICTURE_IDS = ("lpa_tomato_sauce", "sh3d_teddy_bear", "sh3d_fruit_bowl", "ycb_softball", "sh3d_hamburger", "sh3d_rl_girl_fig")
 

@@ -40,7 +40,7 @@ def side(spec: str) -> tuple[int, int]:
 
 
 def run_side(profile: str, gps: int, workers: int, where: Path, select: str) -> tuple[Path, float]:
-    from hms.config import profiles_dir
+    from hms.core.config import profiles_dir
 
     data = yaml.safe_load((profiles_dir() / f"{profile}.yaml").read_text())
     data["generation"]["graphs_per_shard"] = gps
@@ -71,9 +71,9 @@ def main() -> None:
     ap.add_argument("--keep", type=Path, default=None, help="keep both runs in this folder (default: removed)")
     args = ap.parse_args()
 
-    from hms.config import load_profile
     from hms.contents import differences, sharding_free_contents
-    from hms.generation import STAGE_SHARDS
+    from hms.houses.plan import STAGE_SHARDS
+    from hms.profiles import load_profile
 
     base = Path(tempfile.mkdtemp(prefix="hms-determinism-")) if args.keep is None else args.keep
     try:

@@ -40,11 +40,12 @@ from datetime import date
 
 import numpy as np
 
-from hms.config import load_profile
-from hms.containers import load_container_models
-from hms.objects.build import build_library
-from hms.paths import assets_dir
-from hms.physics import Placement, ShelfWorld, drop_one_at_a_time, propose, settle
+from hms.core.paths import assets_dir
+from hms.objects.stage import build_library
+from hms.physics.proposal import Placement, propose
+from hms.physics.world import ShelfWorld, drop_one_at_a_time, settle
+from hms.profiles import load_profile
+from hms.world.containers import load_container_models
 
 CATEGORIES = ("canned_food", "drinks", "dairy", "snacks", "cups", "medicine", "cooking", "coffee", "fruit")
 
@@ -110,8 +111,8 @@ def bench_settle(args, profile, library, geom) -> None:
 
 
 def bench_render(args, profile, library, geom) -> None:
-    from hms.observe import ShelfView, square_crop
-    from hms.render import ShelfRenderer, shelf_camera
+    from hms.vision.observe import ShelfView, square_crop
+    from hms.vision.render import ShelfRenderer, shelf_camera
 
     r = profile.render
     det = profile.detector
@@ -196,9 +197,9 @@ def bench_render(args, profile, library, geom) -> None:
 def bench_layers(args, profile, library) -> None:
     """Layers of the profile's own placed shelves, in steady state (every model seen before, as in
     a long run): models kept loaded vs each object loaded into a fresh world."""
-    from hms.dataset import render_shelf
-    from hms.generation import load_houses
-    from hms.render import ShelfRenderer
+    from hms.houses.plan import load_houses
+    from hms.vision.layers import render_shelf
+    from hms.vision.render import ShelfRenderer
 
     houses = load_houses(profile, "placements", "train")  # materialise object_placements first
     shelves = [(c, s) for h in houses for c, s in h.shelves()][: args.shelves]

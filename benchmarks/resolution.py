@@ -9,10 +9,10 @@ fov 53) and the pipeline's renderer settings (windowed layers, models kept loade
 per resolution as one worker process would hold). Timed per shelf, interleaved (the order of the
 resolutions rotates from shelf to shelf), after an untimed warm-up pass over the same shelves:
 
-- ``stage``: ``hms.dataset.render_house`` on a house holding only that shelf, i.e. what the
+- ``stage``: ``hms.vision.layers.render_house`` on a house holding only that shelf, i.e. what the
   renders stage does per shelf (layers, visibilities, occluders, minimal removals, crops, the
   layer ``.npz`` and the preview PNG), its files written under ``--out`` (``HMS_RUNS``);
-- ``layers``: ``hms.dataset.render_shelf`` alone;
+- ``layers``: ``hms.vision.layers.render_shelf`` alone;
 - ``check``: layers plus every object's visibility (``shelf_view``), what the placements stage
   does per test shelf holding a held-out object when it checks that a target is hidden.
 
@@ -64,7 +64,7 @@ def res_profile(profile, w: int, h: int):
 
 def one_shelf_house(house, container, shelf):
     """A copy of ``house`` holding only ``shelf`` (ids kept), for ``render_house``."""
-    from hms.scene_graph import House, to_jsonable
+    from hms.world.scene_graph import House, to_jsonable
 
     h = House.from_dict(to_jsonable(house))
     for r in h.rooms:
@@ -99,7 +99,7 @@ def ssim(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def source_side(bbox, w: int, h: int, scale: float) -> int:
-    """Side in image pixels of the square ``hms.observe.square_crop`` cuts for ``bbox``."""
+    """Side in image pixels of the square ``hms.vision.observe.square_crop`` cuts for ``bbox``."""
     return max(2, int(round(scale * max(bbox[2] * w, bbox[3] * h))))
 
 
@@ -128,13 +128,13 @@ def main() -> None:
     REFERENCE = tuple(int(v) for v in args.reference.split("x"))
     os.environ["HMS_RUNS"] = str(args.out.resolve())  # render_house writes under runs_dir()/<profile name>
 
-    from hms.config import load_profile
-    from hms.dataset import load_shelf_layers, render_house, render_shelf, shelf_view
+    from hms.core.paths import profile_dir
     from hms.objects.library import ObjectLibrary
-    from hms.observe import square_crop
-    from hms.paths import profile_dir
-    from hms.render import ShelfRenderer
-    from hms.scene_graph import read_houses
+    from hms.profiles import load_profile
+    from hms.vision.layers import load_shelf_layers, render_house, render_shelf, shelf_view
+    from hms.vision.observe import square_crop
+    from hms.vision.render import ShelfRenderer
+    from hms.world.scene_graph import read_houses
 
     base = load_profile(args.profile)
     library = ObjectLibrary.load(args.snapshot / "objects")

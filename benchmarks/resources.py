@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import re
 import subprocess
 import sys
@@ -115,7 +114,7 @@ def main() -> None:
     reader.join(timeout=10)
     wall = time.time() - t0
 
-    from hms.paths import profile_dir
+    from hms.core.paths import profile_dir
 
     out_dir = profile_dir(args.profile)
     disk = {}

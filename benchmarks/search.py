@@ -43,22 +43,21 @@ def reference() -> float:
 
 
 def main() -> None:
-    import torch
-
-    from hms.config import load_profile
-    from hms.paths import profile_dir
     import tempfile
     from pathlib import Path
 
+    import torch
+
+    from hms.core.io import read_json
     from hms.episodes.mcap_log import write_mcap
     from hms.episodes.rerun_log import write_rrd
     from hms.episodes.timeline import EpisodeRecorder
+    from hms.profiles import load_profile
     from hms.search.env import HouseData, SearchEnv
     from hms.search.evaluate import ALWAYS_LOGGED, _resources, _test_rows, ensure_text_vectors, plan_pairs
     from hms.search.policies import EpisodePolicies
     from hms.search.procedure import run_search
-    from hms.io import read_json
-    from hms.scene_graph import House
+    from hms.world.scene_graph import House
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--profile", default="quick")
@@ -73,7 +72,7 @@ def main() -> None:
     cols = args.columns.split(",") if args.columns else list(plan.columns)
     ensure_text_vectors(profile, plan.encoders(profile))
     res = _resources(profile.source, tuple(plan.models()), tuple(plan.encoders(profile)), ())
-    root = profile_dir(profile.name) / "dataset"
+    root = profile.paths.dataset
     houses = []
     for r in _test_rows(profile)[: args.houses]:
         data = HouseData(House.from_dict(read_json(root / "test" / r["file"])), root, profile.detector.min_visible,

@@ -30,7 +30,7 @@ GENERATION_FOLDERS = ("objects", "layouts", "placements", "renders", "dataset")
 
 def sharding_free_contents(profile_root: Path, folders: tuple[str, ...] = GENERATION_FOLDERS) -> dict[str, str]:
     """``{entry: sha256 or JSON row}`` of the stage ``folders`` under ``runs/<profile>/``."""
-    from hms.scene_graph import dumps, read_houses, to_jsonable
+    from hms.world.scene_graph import dumps, read_houses, to_jsonable
 
     out: dict[str, str] = {}
     for folder in folders:

@@ -3,10 +3,12 @@
 
 from dagster import AssetCheckResult, AssetCheckSeverity, MetadataValue, asset_check
 
-from hms.generation import SPLITS, load_houses
-from hms.objects.build import load_library
-from hms.priors import load_priors
-from hms.verify import check_layouts, check_library, check_placements
+from hms.houses.plan import SPLITS, load_houses
+from hms.layout.checks import check_layouts
+from hms.objects.checks import check_library
+from hms.objects.stage import load_library
+from hms.physics.checks import check_placements
+from hms.world.priors import load_priors
 from pipeline.resources import HMSProfile
 
 MAX_LISTED = 20
@@ -47,7 +49,7 @@ def library_complete(hms: HMSProfile) -> AssetCheckResult:
 def _layout_rules(profile, houses, split, library):
     """check_layouts with the split's priors (presence and rooms) and, in test houses, the
     held-out models (at most once a house)."""
-    from hms.split import held_out_set
+    from hms.objects.held_out import held_out_set
 
     return check_layouts(houses, profile, split, priors=load_priors(profile, split),
                          held_out=held_out_set(library, profile))
@@ -65,12 +67,12 @@ def layouts_valid(hms: HMSProfile) -> AssetCheckResult:
 
 AT_REST_SHELVES = 30  # per split: 1 s of simulation each, ~50 ms a shelf
 #: from this many houses (both splits) the per-shelf work of a check is shared out over the
-#: profile's worker processes (hms.verify.ShelfPool); below, starting them costs more than it saves
+#: profile's worker processes (hms.houses.pool.ShelfPool); below, starting them costs more than it saves
 POOL_MIN_HOUSES = 20
 
 
 def _shelf_pool(profile, library):
-    from hms.verify import ShelfPool
+    from hms.houses.pool import ShelfPool
 
     g = profile.generation
     return ShelfPool(profile.worker_count() if g.train_graphs + g.test_graphs >= POOL_MIN_HOUSES else 1,
@@ -83,7 +85,7 @@ def _shelf_pool(profile, library):
              "than max_pile (from the hulls at the stored poses); on a sample of shelves every object still within "
              "5 mm and 5 degrees of its stored pose after 1 s of simulation; layout invariants still hold.")
 def placements_verified(hms: HMSProfile) -> AssetCheckResult:
-    from hms.verify import check_at_rest, check_supports
+    from hms.physics.checks import check_at_rest, check_supports
 
     profile = hms.load()
     library = load_library(profile)
@@ -106,7 +108,7 @@ def placements_verified(hms: HMSProfile) -> AssetCheckResult:
              "the detector's threshold by the carcass alone, has a feasible removal sequence, and its rendered depth "
              "lies within its collision hull's depth range (1.5 mm).")
 def visibility_consistent(hms: HMSProfile) -> AssetCheckResult:
-    from hms.verify import check_observations, check_renders
+    from hms.vision.checks import check_observations, check_renders
 
     profile = hms.load()
     library = load_library(profile)
@@ -125,14 +127,27 @@ def visibility_consistent(hms: HMSProfile) -> AssetCheckResult:
              "hidden at the start, can be uncovered by a feasible removal sequence and is the only object of its "
              "model and description in its house; every test graph names such a held-out target.")
 def split_rules(hms: HMSProfile) -> AssetCheckResult:
-    from hms.generation import load_dataset
-    from hms.split import held_out_set
-    from hms.verify import check_split
+    from hms.dataset.checks import check_split
+    from hms.dataset.stage import load_dataset
+    from hms.objects.held_out import held_out_set
 
     profile = hms.load()
     held = held_out_set(load_library(profile), profile)
     houses = {split: load_dataset(profile, split) for split in SPLITS}
     return _result(*check_split(houses, held, profile.detector.min_visible))
+
+
+def check_files(profile, stage: str) -> tuple[list[str], dict]:
+    """Every file of a generation stage against its records, by the stage's own check
+    (``check_files`` in its subpackage's ``checks``): (problems, summary)."""
+    from hms.dataset import checks as dataset
+    from hms.layout import checks as layout
+    from hms.objects import checks as objects
+    from hms.physics import checks as physics
+    from hms.vision import checks as vision
+
+    by_stage = {"objects": objects, "layouts": layout, "placements": physics, "renders": vision, "dataset": dataset}
+    return by_stage[stage].check_files(profile)
 
 
 def _files_check(asset: str, stage: str):
@@ -142,8 +157,6 @@ def _files_check(asset: str, stage: str):
                  "not a sample) exists with the sha256 its shard's record lists; a missing or corrupt file is named, "
                  "and a plain rerun regenerates exactly its shard.")
     def files_intact(hms: HMSProfile) -> AssetCheckResult:
-        from hms.generation import check_files
-
         return _result(*check_files(hms.load(), stage))
 
     files_intact.__name__ = f"{stage}_files_intact"

@@ -30,8 +30,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-from hms.config import ConfigError, available_profiles, load_profile
-from hms.paths import dagster_home, profile_dir, repo_root
+from hms.core.config import available_profiles
+from hms.core.errors import ConfigError
+from hms.core.paths import dagster_home, profile_dir, repo_root
+from hms.profiles import load_profile
 
 #: bounds of the sizes a user can ask for on the command line
 SCALE_RANGE = (1, 8)
@@ -42,8 +44,8 @@ PORT_RANGE = (1, 65535)
 def _dagster_home(profile_name: str) -> Path:
     """The profile's Dagster instance (created with its ``dagster.yaml`` on first use), or the one
     ``HMS_DAGSTER_HOME`` names (which must exist)."""
-    from hms.io import atomic_write_text
-    from hms.paths import instance_yaml
+    from hms.core.io import atomic_write_text
+    from hms.core.paths import instance_yaml
 
     home = dagster_home(profile_name)
     if os.environ.get("HMS_DAGSTER_HOME"):
@@ -109,7 +111,7 @@ def failure_summary(err) -> tuple[str, bool]:
     if _is_config_error(qualname):
         return where + text, True
     if qualname in ("ValueError", "FileNotFoundError") and re.search(r" is corrupt \(|materialise .{0,40}first", text):
-        return where + text, True  # hms.io / hms.npz: a damaged or missing file, named, with the fix
+        return where + text, True  # hms.core.io / hms.core.npz: a damaged or missing file, named, with the fix
     m = re.match(r"\[Errno (\d+)\] (.*?)(?:: '(.*)')?$", text)
     if m:  # an OSError: name the file and the cause
         code, why, name = int(m.group(1)), m.group(2), m.group(3)
@@ -162,7 +164,7 @@ def cmd_run(args) -> int:
             asked = "--device cuda" if args.device else f"{profile.source}: training.device: cuda"
             raise ConfigError(f"{asked}: torch {torch.__version__} sees no CUDA device (torch.cuda.is_available() "
                               "is False); use cpu, or install a CUDA build of torch on a machine with a GPU")
-    out_dir = profile_dir(profile.name)
+    out_dir = profile.paths.root
     if args.select is not None:
         from dagster import AssetSelection
 
@@ -273,7 +275,7 @@ def _process_tags() -> dict[str, str]:
     that started it (a shell, a test runner) and the runs directory its outputs went to."""
     import socket
 
-    from hms.paths import runs_dir
+    from hms.core.paths import runs_dir
 
     return {"hms/host": socket.gethostname(), "hms/pid": str(os.getpid()), "hms/ppid": str(os.getppid()),
             "hms/runs": str(runs_dir().resolve())}
@@ -368,7 +370,7 @@ def _serve(cmd: list[str], env: dict[str, str], cwd: Path | None = None, grace: 
 
 
 def cmd_dev(args) -> int:
-    from hms.home import child_env
+    from hms.core.home import child_env
 
     root = repo_root()
     profile = load_profile(args.profile or os.environ.get("HMS_PROFILE") or "quick")
@@ -380,17 +382,16 @@ def cmd_dev(args) -> int:
 
 
 def cmd_tables(args) -> int:
-    from hms.learning.stage import tables_dir
 
     profile = load_profile(args.profile)
-    d = tables_dir(profile)
+    d = profile.paths.tables
     name = {"both": "tables.md", "1": "table1.md", "2": "table2.md"}[args.table]
     path = d / name
     asset = {"both": "paper_tables", "1": "table1", "2": "table2"}[args.table]
     if not path.exists():
         raise FileNotFoundError(f"{path} is missing: materialise {asset} first (hms run --profile {profile.name} "
                                 f"--select '*{asset}')")
-    from hms.shards import require_intact
+    from hms.core.shards import require_intact
 
     stem = {"both": "tables.md", "1": "table1.csv", "2": "table2.csv"}[args.table]  # whose record lists it
     require_intact(d / stem, f"rerun {asset} (hms run --profile {profile.name} --select {asset}) to write it again")
@@ -400,13 +401,13 @@ def cmd_tables(args) -> int:
 
 
 def cmd_mlflow(args) -> int:
-    from hms.home import child_env
+    from hms.core.home import child_env
     from hms.learning.stage import mlflow_uri
     from hms.learning.tracking import confine_artifact_locations
 
     profile = load_profile(args.profile)
     uri = mlflow_uri(profile)
-    folder = profile_dir(profile.name) / "mlflow"
+    folder = profile.paths.mlflow
     artifacts = (folder / "artifacts").resolve()
     if (folder / "mlflow.db").exists():  # a store made elsewhere or by an older hms: artifacts kept inside
         confine_artifact_locations(uri)
@@ -444,8 +445,8 @@ def cmd_episodes(args) -> int:
 
 
 def cmd_replay(args) -> int:
+    from hms.core.home import private_home, rerun_env
     from hms.episodes.replay import resolve_recording, viewer_command, web_url
-    from hms.home import private_home, rerun_env
 
     profile = load_profile(args.profile)
     path = resolve_recording(profile, args.episode)
@@ -475,7 +476,7 @@ def cmd_profiles(args) -> int:
 
 
 def cmd_objects(args) -> int:
-    from hms.objects.build import load_library
+    from hms.objects.stage import load_library
 
     profile = load_profile(args.profile)
     lib = load_library(profile)
@@ -499,9 +500,9 @@ def cmd_objects(args) -> int:
 
 def _load_house(profile, house_id: str):
     """One house of the dataset stage, every file it is read from named if it is corrupt."""
-    from hms.generation import shard_path, shard_ranges, stage_dir
-    from hms.io import read_json, read_record
-    from hms.scene_graph import House
+    from hms.core.io import read_record
+    from hms.houses.plan import shard_path, shard_ranges
+    from hms.world.scene_graph import House
 
     split = "test" if house_id.startswith("test") else "train"
     have = []
@@ -510,14 +511,14 @@ def _load_house(profile, house_id: str):
         rows = read_record(path, lambda d: [(str(r["house"]), str(r["file"])) for r in d["houses"]], "dataset shard")
         for hid, file in rows:
             if hid == house_id:
-                return read_record(stage_dir(profile, "dataset", split) / Path(file).name, House.from_dict, "house")
+                return read_record(profile.paths.stage("dataset", split) / Path(file).name, House.from_dict, "house")
             have.append(hid)
     raise ConfigError(f"--house {house_id!r}: no such house in the {split} split of profile {profile.name} "
                       f"(have {', '.join(sorted(have)[:5])}{', ...' if len(have) > 5 else ''})")
 
 
 def cmd_show_shelf(args) -> int:
-    from hms.dataset import draw_detections, load_shelf_layers, shelf_view
+    from hms.vision.layers import draw_detections, load_shelf_layers, shelf_view
 
     profile = load_profile(args.profile)
     out = Path(args.out or "")
@@ -537,7 +538,7 @@ def cmd_show_shelf(args) -> int:
     if not isinstance(layers_file, str):
         raise ConfigError(f"house {house.id}, shelf {shelf.id}: no render recorded in its dataset file: "
                           f"materialise the renders and dataset_split assets (hms run --profile {profile.name})")
-    layers, _ = load_shelf_layers(profile_dir(profile.name) / layers_file)
+    layers, _ = load_shelf_layers(profile.paths.root / layers_file)
     longest = max(layers.bay_depth.shape)
     max_scale = max(1, min(SCALE_RANGE[1], MAX_IMAGE_SIDE // longest))
     if args.scale > max_scale:
@@ -554,7 +555,7 @@ def cmd_show_shelf(args) -> int:
     out = Path(args.out or f"{house.id}_{shelf.id}.png")
     import io
 
-    from hms.io import atomic_write_bytes
+    from hms.core.io import atomic_write_bytes
 
     buf = io.BytesIO()
     img.save(buf, format="PNG")

@@ -6,7 +6,8 @@ import os
 from dagster import ConfigurableResource
 from pydantic import Field
 
-from hms.config import Profile, load_profile
+from hms.core.config import Profile
+from hms.profiles import load_profile
 
 
 def default_profile() -> str:
@@ -22,7 +23,7 @@ class HMSProfile(ConfigurableResource):
                         "(empty: the profile's own)")
 
     def load(self) -> Profile:
-        from hms.home import keep_caches_inside
+        from hms.core.home import keep_caches_inside
 
         profile = load_profile(self.profile)
         keep_caches_inside(profile.name)  # matplotlib's, torch's, ... caches in runs/<profile>/.home, not ~

@@ -28,7 +28,7 @@ def runs_dir(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def ci_profile(runs_dir):
-    from hms.config import load_profile
+    from hms.profiles import load_profile
 
     return load_profile("ci")
 
@@ -50,7 +50,7 @@ def ci_run(ci_profile):
 
 @pytest.fixture(scope="session")
 def ci_library(ci_run, ci_profile):
-    from hms.objects.build import load_library
+    from hms.objects.stage import load_library
 
     return load_library(ci_profile)
 
@@ -60,7 +60,7 @@ def profile_file(tmp_path):
     """Write a variant of the ci profile to a temporary file: ``profile_file(**yaml_overrides)``."""
     import yaml
 
-    from hms.config import profiles_dir
+    from hms.core.config import profiles_dir
 
     def make(name: str = "ci", edit=None) -> Path:
         data = yaml.safe_load((profiles_dir() / "ci.yaml").read_text())
@@ -88,7 +88,7 @@ def copy_tree(src: Path, dst: Path) -> None:
 # user starts meanwhile (`hms run`, the UI's launches) are none of these.
 
 def _user_runs_root() -> Path:
-    from hms.paths import repo_root
+    from hms.core.paths import repo_root
 
     return (repo_root() / "runs").resolve()
 

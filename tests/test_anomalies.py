@@ -11,13 +11,17 @@ import numpy as np
 import pytest
 import trimesh
 
-from hms.generation import SPLITS, load_houses
-from hms.npz import load_npz, save_npz
+from hms.core.geometry import hull_vertices, quat_to_matrix
+from hms.core.npz import load_npz, save_npz
+from hms.houses.plan import SPLITS, load_houses
 from hms.objects.mesh_tools import HULL_TOLERANCE, simple_hull
-from hms.physics import ShelfWorld, hull_vertices, quat_to_matrix, unsupported
-from hms.placement import _unstable, shelf_geometry
-from hms.scene_graph import ObjectInstance, Pose
-from hms.verify import DEPTH_TOLERANCE, check_observations, check_supports
+from hms.physics.checks import check_supports
+from hms.physics.placement import _unstable
+from hms.physics.supports import unsupported
+from hms.physics.world import ShelfWorld
+from hms.vision.checks import DEPTH_TOLERANCE, check_observations
+from hms.world.containers import shelf_geometry
+from hms.world.scene_graph import ObjectInstance, Pose
 
 
 @pytest.fixture(scope="module")
@@ -137,10 +141,9 @@ def test_an_object_without_removal_sequence_fails(rendered, ci_library, ci_profi
 
 
 def test_an_object_the_carcass_hides_fails(rendered, ci_library, ci_profile, tmp_path):
-    from hms.paths import profile_dir
 
     h, s = _first_shelf(rendered)
-    a = load_npz(profile_dir(ci_profile.name) / s.render["layers"])
+    a = load_npz(ci_profile.paths.root / s.render["layers"])
     a["bay_depth"] = np.zeros_like(a["bay_depth"])  # the carcass in front of everything
     path = tmp_path / "carcass.npz"
     save_npz(path, a)
@@ -160,7 +163,7 @@ def test_depth_outside_the_hull_fails(rendered, ci_library, ci_profile):
 
 
 def test_generation_drops_an_object_the_camera_cannot_see(placed, ci_library, ci_profile):
-    from hms.observe import unseen_objects
+    from hms.vision.observe import unseen_objects
 
     h, s = _first_shelf(placed)
     o = s.objects[0]

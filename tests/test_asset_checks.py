@@ -12,9 +12,9 @@ from __future__ import annotations
 import dataclasses
 import re
 
+import hms.dataset.stage
 import pytest
 
-import hms.generation
 import pipeline.checks as checks
 from pipeline.assets.search import search_files_intact
 from pipeline.resources import HMSProfile
@@ -105,7 +105,7 @@ def test_library_check_fails_on_a_category_without_models(ci_run, ci_profile, mo
 
 
 def test_split_check_fails_on_a_test_graph_without_a_target(ci_run, ci_profile, monkeypatch):
-    real = hms.generation.load_dataset
+    real = hms.dataset.stage.load_dataset
 
     def load(profile, split):
         houses = real(profile, split)
@@ -113,7 +113,7 @@ def test_split_check_fails_on_a_test_graph_without_a_target(ci_run, ci_profile, 
             houses[0].target = None
         return houses
 
-    monkeypatch.setattr(hms.generation, "load_dataset", load)
+    monkeypatch.setattr(hms.dataset.stage, "load_dataset", load)
     passed, n, listed = _run(checks.split_rules, ci_profile)
     assert not passed and "test_00000" in listed, listed
 
@@ -129,12 +129,11 @@ def _flip(path):
                                            ("placements", "shard-*.json"), ("renders", "*.npz"),
                                            ("dataset", "test_*.json"), ("search", "*.mcap")])
 def test_files_check_fails_on_a_corrupt_file(ci_run, ci_profile, stage, pattern):
-    from hms.paths import profile_dir
 
     check = {c.check_key.asset_key.to_user_string(): c for c in (*checks.FILE_CHECKS, search_files_intact)}[
         {"objects": "object_library", "layouts": "storage_layouts", "placements": "object_placements",
          "renders": "renders", "dataset": "dataset_split", "search": "search_episodes"}[stage]]
-    victim = sorted(p for p in (profile_dir(ci_profile.name) / stage).rglob(pattern)
+    victim = sorted(p for p in (ci_profile.paths.root / stage).rglob(pattern)
                     if not p.name.endswith((".files.json", ".stats.json")))[-1]
     original = _flip(victim)
     try:

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from hms.config import ConfigError
+from hms.core.errors import ConfigError
 from hms.objects.catalogue import COLUMNS, Entry, MissingSource, import_entry, load_catalogue, source_root
-from hms.priors import load_categories
+from hms.world.priors import load_categories
 
 
 def test_shipped_catalogue_covers_every_category():
@@ -197,7 +197,7 @@ def test_decimating_a_seamed_double_sided_model_keeps_its_look(tmp_path):
     full one (welding the sides together averages the normals away: colours off by ~80/255)."""
     _need_decimation()
     from hms.objects.mesh_tools import decimate_textured
-    from hms.render import Camera
+    from hms.vision.render import Camera
 
     full = _seamed_double_sided_sphere()
     small = decimate_textured(full, len(full.faces) // 4)
@@ -220,7 +220,7 @@ def test_decimation_keeps_texture_coordinates(tmp_path):
     from PIL import Image
 
     from hms.objects.mesh_tools import decimate_textured
-    from hms.render import Camera
+    from hms.vision.render import Camera
 
     sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.05)
     v = np.arccos(np.clip(sphere.vertices[:, 2] / 0.05, -1, 1)) / np.pi  # 0 at the top

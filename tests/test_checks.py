@@ -4,13 +4,16 @@ its shard, with the original bytes (issue 9 items 2 and 9)."""
 
 from __future__ import annotations
 
-import os
-
 import pytest
 
-from hms.generation import STAGE_SHARDS, build_layouts, build_placements, build_renders, build_split, check_files
-from hms.objects.build import build_library, library_file_problems, library_shard_outputs
-from hms.shards import record_files, record_path, stats_path
+from hms.core.shards import record_files, record_path, stats_path
+from hms.dataset.stage import build_split
+from hms.houses.plan import STAGE_SHARDS
+from hms.layout.stage import build_layouts
+from hms.objects.stage import build_library, library_file_problems, library_shard_outputs
+from hms.physics.stage import build_placements
+from hms.vision.stage import build_renders
+from pipeline.checks import check_files
 
 BUILD = {"objects": build_library, "layouts": build_layouts, "placements": build_placements, "renders": build_renders,
          "dataset": build_split}
@@ -18,7 +21,7 @@ BUILD = {"objects": build_library, "layouts": build_layouts, "placements": build
 
 def _outputs(profile, stage):
     if stage == "objects":
-        from hms.objects.build import load_library
+        from hms.objects.stage import load_library
 
         return library_shard_outputs(profile, load_library(profile))
     return [s.output for s in STAGE_SHARDS[stage](profile)]
@@ -36,9 +39,8 @@ def _damage(path, how):
 
 
 def _mtimes(profile, stage, skip):
-    from hms.paths import profile_dir
 
-    root = profile_dir(profile.name) / stage
+    root = profile.paths.root / stage
     return {p: p.stat().st_mtime_ns for p in root.rglob("*") if p.is_file() and p not in skip
             and p.name not in ("library.json", "library.digest", "index.json")}
 
@@ -78,9 +80,8 @@ def test_a_damaged_file_is_found_and_a_plain_rerun_regenerates_only_its_shard(ci
 def test_a_damaged_dataset_index_is_found_and_rewritten(ci_run, ci_profile, how):
     """dataset/index.json is derived from the dataset shards (no shard owns it): the check
     recomputes it, and a plain rerun writes it again, redoing no shard."""
-    from hms.generation import dataset_index_path
 
-    index = dataset_index_path(ci_profile)
+    index = ci_profile.paths.dataset_index
     original = index.read_bytes()
     before = _mtimes(ci_profile, "dataset", {index})
     _damage(index, how)
@@ -104,9 +105,8 @@ def test_a_missing_record_is_reported_and_its_shard_redone(ci_run, ci_profile):
 
 
 def test_a_changed_library_file_is_found(ci_run, ci_profile):
-    from hms.objects.build import library_dir
 
-    lib = library_dir(ci_profile) / "library.json"
+    lib = ci_profile.paths.objects / "library.json"
     good = lib.read_bytes()
     try:
         lib.write_bytes(good.replace(b'"', b"'", 1))
@@ -122,9 +122,9 @@ def test_library_files_outside_the_shards_are_checked_against_the_stamp(ci_run, 
     corrupt or missing sheet is named."""
     import json
 
-    from hms.objects.build import _stamp, library_dir
+    from hms.objects.stage import _stamp
 
-    root = library_dir(ci_profile)
+    root = ci_profile.paths.objects
     lib, stamp = root / "library.json", root / "library.digest"
     good, good_stamp = lib.read_bytes(), stamp.read_text()
     lib.write_text(json.dumps(json.loads(good)))  # the same library, other bytes
@@ -164,8 +164,8 @@ def test_check_library_finds_missing_categories_files_poses_and_unloadable_meshe
     import dataclasses
     import shutil
 
+    from hms.objects.checks import check_library
     from hms.objects.library import ObjectLibrary
-    from hms.verify import check_library
 
     assert check_library(ci_library, {"drinks", "shoes"} & {m.category for m in ci_library.models})[0] == []
     root = tmp_path / "objects"
@@ -191,8 +191,8 @@ def test_check_library_finds_missing_categories_files_poses_and_unloadable_meshe
 def test_check_layouts_finds_an_object_of_another_category(ci_run, ci_profile):
     import copy
 
-    from hms.generation import load_houses
-    from hms.verify import check_layouts
+    from hms.houses.plan import load_houses
+    from hms.layout.checks import check_layouts
 
     houses = copy.deepcopy(load_houses(ci_profile, "layouts", "train"))
     assert check_layouts(houses, ci_profile, "train")[0] == []
@@ -205,9 +205,9 @@ def test_check_placements_finds_objects_without_pose_outside_their_shelf_or_insi
                                                                                                ci_library):
     import copy
 
-    from hms.generation import load_houses
-    from hms.scene_graph import Pose
-    from hms.verify import check_placements
+    from hms.houses.plan import load_houses
+    from hms.physics.checks import check_placements
+    from hms.world.scene_graph import Pose
 
     h, s = _first_shelf(load_houses(ci_profile, "placements", "train"))
     h = copy.deepcopy(h)
@@ -230,8 +230,8 @@ def test_check_placements_finds_objects_without_pose_outside_their_shelf_or_insi
 def test_check_renders_finds_wrong_visibilities_detections_boxes_and_missing_renders(ci_run, ci_profile):
     import copy
 
-    from hms.generation import load_houses
-    from hms.verify import check_renders
+    from hms.houses.plan import load_houses
+    from hms.vision.checks import check_renders
 
     houses = load_houses(ci_profile, "renders", "train")
     h, s = _first_shelf(houses)
@@ -253,10 +253,10 @@ def test_check_renders_finds_wrong_visibilities_detections_boxes_and_missing_ren
 
 
 def test_check_split_finds_a_held_out_training_target(ci_run, ci_profile):
-    from hms.generation import load_dataset
-    from hms.objects.build import load_library
-    from hms.split import held_out_set
-    from hms.verify import check_split
+    from hms.dataset.checks import check_split
+    from hms.dataset.stage import load_dataset
+    from hms.objects.held_out import held_out_set
+    from hms.objects.stage import load_library
 
     held = held_out_set(load_library(ci_profile), ci_profile)
     train = load_dataset(ci_profile, "train")
@@ -277,13 +277,15 @@ def test_check_split_finds_a_held_out_training_target(ci_run, ci_profile):
 
 def test_checks_shared_over_processes_give_exactly_what_one_process_gives(ci_run, ci_profile, ci_library):
     """The per-shelf work of placements_verified and visibility_consistent, shared over spawned
-    processes (hms.verify.ShelfPool), returns the same problems in the same order and the same
+    processes (hms.houses.pool.ShelfPool), returns the same problems in the same order and the same
     summaries as one process: on data broken on many shelves, so that every chunk has some."""
     import copy
 
-    from hms.generation import SPLITS, load_houses
-    from hms.scene_graph import Pose
-    from hms.verify import ShelfPool, check_at_rest, check_observations, check_placements, check_supports
+    from hms.houses.plan import SPLITS, load_houses
+    from hms.houses.pool import ShelfPool
+    from hms.physics.checks import check_at_rest, check_placements, check_supports
+    from hms.vision.checks import check_observations
+    from hms.world.scene_graph import Pose
 
     placed = copy.deepcopy([h for sp in SPLITS for h in load_houses(ci_profile, "placements", sp)])
     rendered = copy.deepcopy([h for sp in SPLITS for h in load_houses(ci_profile, "renders", sp)])

@@ -95,7 +95,7 @@ def test_corrupt_file_gives_a_message_not_a_traceback(ci_library, capsys):
 
 
 def test_each_profile_has_its_own_dagster_instance(monkeypatch, runs_dir):
-    from hms.paths import dagster_home, instance_yaml, repo_root
+    from hms.core.paths import dagster_home, instance_yaml, repo_root
 
     monkeypatch.delenv("HMS_DAGSTER_HOME", raising=False)
     assert dagster_home("ci") == runs_dir / "ci" / "dagster" and dagster_home("quick") == runs_dir / "quick" / "dagster"

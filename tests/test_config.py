@@ -5,8 +5,10 @@ from __future__ import annotations
 import pytest
 import yaml
 
-from hms.config import ConfigError, available_profiles, load_profile
-from hms.priors import load_priors
+from hms.core.config import available_profiles
+from hms.core.errors import ConfigError
+from hms.profiles import load_profile
+from hms.world.priors import load_priors
 
 
 def test_shipped_profiles_are_valid():
@@ -54,7 +56,7 @@ def test_name_must_match_file(profile_file, tmp_path):
 
 
 def _priors_variant(tmp_path, edit):
-    from hms.paths import assets_dir
+    from hms.core.paths import assets_dir
 
     data = yaml.safe_load((assets_dir() / "priors" / "train.yaml").read_text())
     edit(data["containers"])

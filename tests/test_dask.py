@@ -3,7 +3,6 @@ process pool, and the cluster's failures named."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
@@ -29,7 +28,8 @@ def cluster(tmp_path, monkeypatch):
 
 def test_layouts_and_placements_on_a_local_cluster_equal_the_process_pool(ci_run, ci_profile, runs_dir, cluster,
                                                                          monkeypatch):
-    from hms.generation import build_layouts, build_placements
+    from hms.layout.stage import build_layouts
+    from hms.physics.stage import build_placements
 
     c, dask_runs = cluster
     copy_tree(runs_dir / "ci" / "objects", dask_runs / "ci" / "objects")
@@ -48,8 +48,8 @@ def test_layouts_and_placements_on_a_local_cluster_equal_the_process_pool(ci_run
 
 
 def test_a_scheduler_that_does_not_answer_is_named(ci_profile, tmp_path, monkeypatch):
-    from hms.config import ConfigError
-    from hms.scaleout import run_on_cluster
+    from hms.core.errors import ConfigError
+    from hms.core.scaleout import run_on_cluster
 
     with pytest.raises(ConfigError, match="no Dask scheduler answered"):
         list(run_on_cluster("tcp://127.0.0.1:9", print, [], connect_timeout=2))
@@ -60,8 +60,8 @@ def _fails(shard):
 
 
 def test_a_failing_shard_comes_back_with_its_name(ci_profile, cluster):
-    from hms.scaleout import run_on_cluster
-    from hms.shards import Shard
+    from hms.core.scaleout import run_on_cluster
+    from hms.core.shards import Shard
 
     c, runs = cluster
     s = Shard("layouts", "train", 3, runs / "x.json")
@@ -70,8 +70,8 @@ def test_a_failing_shard_comes_back_with_its_name(ci_profile, cluster):
 
 
 def test_workers_with_another_runs_directory_are_refused(ci_profile, cluster, monkeypatch, tmp_path):
-    from hms.config import ConfigError
-    from hms.scaleout import run_on_cluster
+    from hms.core.errors import ConfigError
+    from hms.core.scaleout import run_on_cluster
 
     c, runs = cluster
     monkeypatch.setenv("HMS_RUNS", str(tmp_path / "elsewhere"))  # this process only: the workers kept theirs

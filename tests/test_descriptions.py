@@ -12,7 +12,7 @@ import pytest
 from hms.objects.catalogue import load_catalogue, real_descriptions
 from hms.objects.library import duplicate_descriptions, normalise_description
 from hms.objects.procedural import GENERATORS, generate_model, procedural_descriptions
-from hms.priors import load_categories
+from hms.world.priors import load_categories
 
 
 def _models(pairs):
@@ -40,7 +40,7 @@ def _library_descriptions(variants: int, seed: int) -> list[tuple[str, str]]:
 
 def test_ci_library_descriptions_are_unique(ci_profile):
     """The library the ci profile builds (procedural, 6 per category), built the way it builds it."""
-    from hms.objects.build import build_library
+    from hms.objects.stage import build_library
 
     lib = build_library(ci_profile)
     assert len(lib) == 6 * len(load_categories())
@@ -96,11 +96,11 @@ def test_a_category_out_of_descriptions_is_an_error():
 
 
 def test_library_check_refuses_shared_descriptions(ci_library):
-    """The object_library asset check (hms.verify.check_library) names models sharing a description."""
+    """The object_library asset check (hms.objects.checks.check_library) names models sharing a description."""
     import dataclasses
 
+    from hms.objects.checks import check_library
     from hms.objects.library import ObjectLibrary
-    from hms.verify import check_library
 
     assert not [p for p in check_library(ci_library, set())[0] if "description" in p]
     a, b = ci_library.models[0], ci_library.models[1]

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import yaml
 
-from hms.paths import assets_dir
+from hms.core.paths import assets_dir
 
 #: always-present containers only: small houses (2 containers), cheap to settle and render
 SMALL_HOUSE_CONTAINERS = ("kitchen_pantry", "hardware_shelves")
@@ -26,9 +26,12 @@ def _small_profile(tmp, gps: int, workers: int):
 
 
 def _run(tmp_path, monkeypatch, gps, workers):
-    from hms.config import load_profile
-    from hms.generation import build_layouts, build_placements, build_renders, build_split
-    from hms.objects.build import build_library
+    from hms.dataset.stage import build_split
+    from hms.layout.stage import build_layouts
+    from hms.objects.stage import build_library
+    from hms.physics.stage import build_placements
+    from hms.profiles import load_profile
+    from hms.vision.stage import build_renders
 
     d = tmp_path / f"gps{gps}_w{workers}"
     (d / "runs").mkdir(parents=True)
@@ -41,9 +44,8 @@ def _run(tmp_path, monkeypatch, gps, workers):
 
 def test_outputs_do_not_depend_on_shard_size_or_workers(tmp_path, monkeypatch):
     """45 houses at 2 houses a shard (23 shards a stage), 2 workers, against 3 a shard, 1 worker."""
-    from hms.generation import STAGE_SHARDS
-
     from hms.contents import differences, sharding_free_contents
+    from hms.houses.plan import STAGE_SHARDS
 
     pa, ra = _run(tmp_path, monkeypatch, 2, 2)
     assert all(len(STAGE_SHARDS[s](pa)) >= 15 for s in STAGE_SHARDS)  # 23 a stage
@@ -67,9 +69,9 @@ def test_outputs_do_not_depend_on_shard_size_or_workers(tmp_path, monkeypatch):
 def test_cached_layers_do_not_depend_on_what_the_process_rendered_before(ci_run, ci_profile, ci_library):
     """The model cache renders a shelf alike whatever it rendered before (TinyRenderer's per-body
     state flips with every render in which the body is visible: see ModelStage)."""
-    from hms.dataset import render_shelf
-    from hms.generation import load_houses
-    from hms.render import ShelfRenderer
+    from hms.houses.plan import load_houses
+    from hms.vision.layers import render_shelf
+    from hms.vision.render import ShelfRenderer
 
     shelves = [(c, s) for split in ("train", "test") for h in load_houses(ci_profile, "placements", split)
                for c, s in h.shelves()]

@@ -7,7 +7,6 @@ import json
 import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
@@ -77,16 +76,16 @@ def test_mcap_uses_foxglove_schemas_and_named_json_schemas(index, runs_dir):
 
 def test_mcap_bytes_are_reproducible(index, ci_profile, runs_dir, tmp_path):
     """The same episode written twice gives the same MCAP bytes (a synthetic clock)."""
+    import numpy as np
+    import torch
+
     from hms.episodes.mcap_log import write_mcap
     from hms.episodes.timeline import EpisodeRecorder
+    from hms.learning.data import load_split
     from hms.search.env import HouseData, SearchEnv
     from hms.search.evaluate import _resources, plan_pairs
     from hms.search.policies import EpisodePolicies
     from hms.search.procedure import run_search
-    from hms.learning.data import load_split
-    import numpy as np
-
-    import torch
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # as an evaluation shard runs
@@ -127,7 +126,7 @@ def test_rrd_files_verify_and_read_back(index, runs_dir):
 
 
 def test_replay_resolves_ids_and_refuses_paths_outside_runs(index, ci_profile, runs_dir, tmp_path):
-    from hms.config import ConfigError
+    from hms.core.errors import ConfigError
     from hms.episodes.replay import resolve_recording
 
     r = index.iloc[0]
@@ -173,10 +172,9 @@ def test_episodes_cli_lists_pairs(index, runs_dir, capsys, monkeypatch):
 
 def test_a_truncated_episode_file_is_named_and_its_shard_regenerated(ci_run, ci_profile, runs_dir, tmp_path,
                                                                     monkeypatch):
-    from tests.conftest import copy_tree
-
+    from hms.core.shards import verify_shards
     from hms.search.evaluate import run_evaluation, search_shards
-    from hms.shards import verify_shards
+    from tests.conftest import copy_tree
 
     runs = tmp_path / "runs"
     copy_tree(runs_dir / "ci", runs / "ci")

@@ -17,7 +17,7 @@ from tests.conftest import copy_tree
 #: between shards (where a real interruption leaves finished shards behind)
 SCRIPT = """
 import sys, time
-from hms.config import load_profile
+from hms.profiles import load_profile
 from hms.search.evaluate import run_evaluation
 profile = load_profile(sys.argv[1])
 run_evaluation(profile, progress=lambda done, total, msg: time.sleep(300) if 0 < done < total else None)
@@ -32,10 +32,10 @@ def test_kill_9_mid_evaluation_resumes_without_redoing_finished_shards(ci_run, c
                                                                       tmp_path, monkeypatch):
     import pandas as pd
 
-    from hms.config import load_profile
+    from hms.core.shards import record_path, stats_path
+    from hms.profiles import load_profile
     from hms.search.evaluate import load_episodes, run_evaluation, search_shards
     from hms.search.stage import build_profile_table2
-    from hms.shards import record_path, stats_path
 
     runs = tmp_path / "runs"
     for part in ("dataset", "features", "models", "renders/test"):

@@ -10,18 +10,22 @@ from tests.conftest import copy_tree
 
 
 def _build_all(profile):
-    from hms.generation import build_layouts, build_placements, build_renders, build_split
-    from hms.objects.build import build_library
+    from hms.dataset.stage import build_split
+    from hms.layout.stage import build_layouts
+    from hms.objects.stage import build_library
+    from hms.physics.stage import build_placements
+    from hms.vision.stage import build_renders
 
     for build in (build_library, build_layouts, build_placements, build_renders, build_split):
         build(profile)
 
 
 def test_shrinking_a_profile_removes_what_it_no_longer_asks_for(ci_run, ci_profile, profile_file, tmp_path, monkeypatch):
-    from hms.config import load_profile
-    from hms.generation import STAGE_SHARDS, check_files
-    from hms.io import read_json
-    from hms.paths import profile_dir
+    from hms.core.io import read_json
+    from hms.core.paths import profile_dir
+    from hms.houses.plan import STAGE_SHARDS
+    from hms.profiles import load_profile
+    from pipeline.checks import check_files
 
     runs = tmp_path / "runs"
     copy_tree(profile_dir("ci"), runs / "ci")
@@ -57,9 +61,9 @@ def test_shrinking_a_profile_removes_what_it_no_longer_asks_for(ci_run, ci_profi
 
 
 def test_temporaries_of_an_interrupted_run_are_removed_at_the_stage_start(ci_run, ci_profile, tmp_path, monkeypatch):
-    from hms.generation import build_renders
-    from hms.objects.build import build_library
-    from hms.paths import profile_dir
+    from hms.core.paths import profile_dir
+    from hms.objects.stage import build_library
+    from hms.vision.stage import build_renders
 
     runs = tmp_path / "runs"
     copy_tree(profile_dir("ci"), runs / "ci")
@@ -113,7 +117,7 @@ def test_kill_9_at_three_points_then_a_rerun_gives_the_bytes_of_an_uninterrupted
     import subprocess
     import sys
 
-    from hms.paths import profile_dir
+    from hms.core.paths import profile_dir
 
     runs, home = tmp_path / "runs", tmp_path / "dagster"
     runs.mkdir()

@@ -8,16 +8,17 @@ from collections import Counter
 
 import pytest
 
-from hms.generation import load_dataset, load_houses
-from hms.verify import check_split
+from hms.dataset.checks import check_split
+from hms.dataset.stage import load_dataset
+from hms.houses.plan import load_houses
 
 
 def _tight_house(ci_profile, ci_library):
     """A house with one shelf far too narrow for its objects at their real size."""
-    from hms.containers import load_container_models
-    from hms.layout import sample_house
-    from hms.paths import assets_dir
-    from hms.priors import load_priors
+    from hms.core.paths import assets_dir
+    from hms.layout.sampling import sample_house
+    from hms.world.containers import load_container_models
+    from hms.world.priors import load_priors
 
     models = load_container_models(assets_dir() / ci_profile.generation.containers)
     h = sample_house(ci_profile, load_priors(ci_profile, "train", models), models, ci_library, "train", 0)
@@ -41,8 +42,8 @@ def _tight_house(ci_profile, ci_library):
 
 
 def test_a_shelf_too_small_at_real_size_is_placed_again_smaller(ci_profile, ci_library):
-    from hms.physics import ShelfWorld
-    from hms.placement import place_house
+    from hms.physics.placement import place_house
+    from hms.physics.world import ShelfWorld
 
     h, _ = _tight_house(ci_profile, ci_library)
     world = ShelfWorld()
@@ -70,9 +71,9 @@ def test_a_refit_attempt_left_below_the_minimum_skips_the_stored_shelf_tests_and
     """An attempt that settling already leaves below the shelf minimum is thrown away for a
     smaller refit: its rebuild and unseen-object tests (which only ever drop objects) are skipped,
     and the house comes out exactly as when every attempt is tested."""
-    import hms.placement as placement
-    from hms.physics import ShelfWorld
-    from hms.scene_graph import to_jsonable
+    import hms.physics.placement as placement
+    from hms.physics.world import ShelfWorld
+    from hms.world.scene_graph import to_jsonable
 
     h, _ = _tight_house(ci_profile, ci_library)
     calls = []
@@ -99,7 +100,9 @@ def test_fidelity_metadata_from_the_workers_counts_equals_reading_the_houses(ci_
     """The layouts and placements assets report the priors tests from the counts their workers
     took of the houses they wrote (no second read of every house); with a shard's counts missing
     (shards written before they existed) they read the houses, with the same result."""
-    from hms.generation import FIDELITY, build_layouts, build_placements, fidelity_of_stats
+    from hms.houses.fidelity import FIDELITY, fidelity_of_stats
+    from hms.layout.stage import build_layouts
+    from hms.physics.stage import build_placements
     from pipeline.assets.generation import _fidelity
 
     def values(meta):
@@ -138,7 +141,7 @@ def test_targets_are_unique_findable_and_hidden(ci_run, ci_profile):
 
 
 def test_target_candidates_leave_out_repeated_and_unreachable_objects(ci_run, ci_profile):
-    from hms.split import target_candidates
+    from hms.dataset.targets import target_candidates
 
     h = next(h for h in load_dataset(ci_profile, "train") if h.candidate_targets)
     t = h.candidate_targets[0]
@@ -157,7 +160,7 @@ def test_target_candidates_leave_out_repeated_and_unreachable_objects(ci_run, ci
 
 @pytest.mark.parametrize("breakage", ["duplicate_model", "duplicate_description", "unreachable"])
 def test_split_check_refuses_ambiguous_or_unreachable_targets(ci_run, ci_profile, ci_library, breakage):
-    from hms.split import held_out_set
+    from hms.objects.held_out import held_out_set
 
     held = held_out_set(ci_library, ci_profile)
     houses = {s: load_dataset(ci_profile, s) for s in ("train", "test")}

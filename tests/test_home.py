@@ -147,8 +147,8 @@ def test_servers_leave_home_alone_and_stop_with_hms(ci_copy, tmp_path, command):
 def test_rerun_reads_its_analytics_off_from_the_private_home(ci_copy, tmp_path, monkeypatch):
     """Each of the two switches alone keeps Rerun's analytics off: the config file in the private
     home (what `rerun analytics disable` writes), and CI."""
+    from hms.core.home import rerun_env
     from hms.episodes.replay import rerun_executable
-    from hms.home import rerun_env
 
     monkeypatch.setenv("HMS_RUNS", str(ci_copy))
     home = tmp_path / "home"

@@ -23,7 +23,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from hms.config import ConfigError, load_profile
+from hms.core.errors import ConfigError
+from hms.profiles import load_profile
 from pipeline.cli import failure_summary, main
 
 REPO = Path(__file__).resolve().parents[1]
@@ -252,7 +253,7 @@ def test_duplicate_key_in_a_priors_file_is_named(profile_file, tmp_path, empty_r
 
 
 def test_yaml_merge_keys_are_not_duplicates(tmp_path):
-    from hms.config import load_yaml
+    from hms.core.yaml_file import load_yaml
 
     path = tmp_path / "merge.yaml"
     path.write_text("base: &b {x: 1, y: 2}\nother:\n  <<: *b\n  y: 3\n")
@@ -317,7 +318,7 @@ def test_profile_named_dotdot_in_the_profiles_dir(assets_copy, empty_runs, capsy
 @pytest.mark.parametrize("name", ["..", "../x", "a/b", "/etc", "", ".", "dagster"])
 def test_profile_dir_refuses_names_outside_the_runs_dir(empty_runs, name):
     """The second guard: a profile that skipped validation still cannot write outside runs/."""
-    from hms.paths import profile_dir
+    from hms.core.paths import profile_dir
 
     with pytest.raises(ConfigError, match="profile name"):
         profile_dir(name)
@@ -325,11 +326,10 @@ def test_profile_dir_refuses_names_outside_the_runs_dir(empty_runs, name):
 
 
 def test_stage_paths_of_an_unvalidated_profile_are_refused(ci_profile):
-    from hms.generation import stage_dir
 
     bad = ci_profile.model_copy(update={"name": ".."})
     with pytest.raises(ConfigError, match="not a plain name"):
-        stage_dir(bad, "layouts", "train")
+        bad.paths.stage("layouts", "train")
 
 
 # --- item 3, 7: the command line -----------------------------------------------------------
@@ -386,8 +386,8 @@ def test_show_shelf_writes_a_png(ci_run, ci_profile, tmp_path, capsys):
 
 
 def test_show_shelf_removing_objects_and_choosing_a_shelf(ci_run, tmp_path, capsys):
-    from hms.io import read_json
-    from hms.paths import profile_dir
+    from hms.core.io import read_json
+    from hms.core.paths import profile_dir
 
     house = read_json(profile_dir("ci") / "dataset" / "test" / "test_00000.json")
     shelf = next(s for r in house["rooms"] for c in r["containers"] for s in c["shelves"] if s["objects"])
@@ -448,7 +448,7 @@ def test_show_shelf_full_disk_names_the_file(ci_run, tmp_path, capsys, monkeypat
 # --- item 7: a failed run is summarised in one line ----------------------------------------
 
 class _FullDisk:
-    """``os`` for hms.io whose ``fdopen`` gives files that cannot be written."""
+    """``os`` for hms.core.io whose ``fdopen`` gives files that cannot be written."""
 
     def __getattr__(self, name):
         return getattr(os, name)
@@ -471,13 +471,13 @@ class _FullDisk:
 
 
 def _full_disk(monkeypatch):
-    import hms.io
+    import hms.core.io
 
-    monkeypatch.setattr(hms.io, "os", _FullDisk())
+    monkeypatch.setattr(hms.core.io, "os", _FullDisk())
 
 
 def test_atomic_write_names_the_file_on_a_full_disk(tmp_path, monkeypatch):
-    from hms.io import atomic_write_bytes
+    from hms.core.io import atomic_write_bytes
 
     _full_disk(monkeypatch)
     with pytest.raises(OSError) as e:
@@ -488,10 +488,10 @@ def test_atomic_write_names_the_file_on_a_full_disk(tmp_path, monkeypatch):
 
 def _enospc_worker(shard):
     """A shard worker on a full disk (module level: it runs in a spawned process)."""
-    import hms.io
+    import hms.core.io
 
-    hms.io.os = _FullDisk()
-    hms.io.atomic_write_bytes(shard.output, b"{}")
+    hms.core.io.os = _FullDisk()
+    hms.core.io.atomic_write_bytes(shard.output, b"{}")
     return {}
 
 
@@ -500,7 +500,7 @@ def test_worker_failure_on_a_full_disk_is_one_line(tmp_path):
     its root cause in one line, naming the shard and the file, not the traceback text."""
     from dagster._utils.error import SerializableErrorInfo, serializable_error_info_from_exc_info
 
-    from hms.shards import Shard, run_shards
+    from hms.core.shards import Shard, run_shards
 
     shards = [Shard("physics", "train", i, tmp_path / f"shard-{i:05d}.json") for i in range(2)]
     with pytest.raises(RuntimeError) as e:

@@ -46,7 +46,7 @@ def test_the_suites_runs_in_a_users_instance_are_found_and_the_users_own_are_not
     """The session's check (conftest): a run the suite's processes write into a user's instance is
     found, whether it came from a test's subprocess or from this process; the user's own runs and
     writes meanwhile (a `hms run` from a shell, the UI touching the files) are not the suite's."""
-    from hms.paths import instance_yaml
+    from hms.core.paths import instance_yaml
 
     user_runs = (tmp_path / "user_runs").resolve()  # stands in for the repository's runs/
     inst = user_runs / "ci" / "dagster"

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 from collections import Counter
 
-from hms.containers import load_container_models
-from hms.layout import LayoutStats, sample_house
-from hms.paths import assets_dir
-from hms.priors import load_priors
-from hms.scene_graph import House, dumps, to_jsonable
-from hms.verify import check_layouts
+from hms.core.paths import assets_dir
+from hms.layout.checks import check_layouts
+from hms.layout.sampling import LayoutStats, sample_house
+from hms.world.containers import load_container_models
+from hms.world.priors import load_priors
+from hms.world.scene_graph import House, dumps, to_jsonable
 
 
 def _sample(profile, library, split, n, start=0):
@@ -112,7 +112,7 @@ def test_prior_check_fails_when_containers_go_missing_or_move(ci_profile, ci_lib
                 r.containers = [c for c in r.containers if c.prior != cp.name]
                 target = next((x for x in h.rooms if x.label == room), None)
                 if target is None:
-                    from hms.scene_graph import Room
+                    from hms.world.scene_graph import Room
 
                     target = Room(id=f"r{len(h.rooms)}", label=room)
                     h.rooms.append(target)
@@ -122,7 +122,7 @@ def test_prior_check_fails_when_containers_go_missing_or_move(ci_profile, ci_lib
 
 
 def test_models_never_twice_on_a_shelf_but_may_repeat_in_a_house(ci_profile, ci_library):
-    from hms.split import held_out_set
+    from hms.objects.held_out import held_out_set
 
     held = held_out_set(ci_library, ci_profile)
     repeated = 0
@@ -145,7 +145,7 @@ def test_models_never_twice_on_a_shelf_but_may_repeat_in_a_house(ci_profile, ci_
 
 
 def test_layout_check_refuses_a_model_twice_on_a_shelf_and_a_repeated_held_out_model(ci_profile, ci_library):
-    from hms.split import held_out_set
+    from hms.objects.held_out import held_out_set
 
     held = held_out_set(ci_library, ci_profile)
     houses, _ = _sample(ci_profile, ci_library, "test", 2)

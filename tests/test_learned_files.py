@@ -126,9 +126,8 @@ def _flip(path: Path, at: float = 0.5) -> None:
 
 def _permute_text_cache(path: Path) -> None:
     """A valid npz whose vectors are swapped between two texts: the file reads fine."""
-    import numpy as np
 
-    from hms.npz import load_npz, save_npz
+    from hms.core.npz import load_npz, save_npz
 
     a = load_npz(path)
     v = a["vectors"].copy()
@@ -154,16 +153,15 @@ def faulty_run(ci_run, runs_dir, tmp_path, monkeypatch):
 
 def _checks(root: Path) -> dict[str, list[str]]:
     """Every files_intact check of the learning and search half: {asset: problems}."""
-    from hms.config import load_profile
+    from hms.core.shards import verify_record, verify_shards
     from hms.learning.stage import check_models, check_table
-    from hms.episodes.index import index_path
+    from hms.profiles import load_profile
     from hms.search.evaluate import search_shards
-    from hms.shards import verify_record, verify_shards
 
     profile = load_profile("ci")
     out = {"trained_models": check_models(profile)[0]}
     out["search_episodes"] = verify_shards(search_shards(profile, verify_models=False), "rerun")[0] + \
-        verify_record(index_path(profile))
+        verify_record(profile.paths.episode_index)
     for asset, stem in (("table1", "table1"), ("table2", "table2"), ("paper_tables", "tables")):
         out[asset] = check_table(profile, stem, asset)[0]
     return out
@@ -180,13 +178,13 @@ def test_every_fault_is_found_by_a_check_and_a_reader_and_a_plain_rerun_repairs_
     """Eleven faults at once, one per file kind: each is named by its asset's files_intact check and
     refused by the reader that loads it; one plain ``hms run`` then ends with the untouched run's
     bytes, training again only the damaged models and keeping the intact recordings."""
-    from hms.config import load_profile
     from hms.contents import differences, run_contents
+    from hms.core.shards import CorruptFileError
     from hms.episodes.index import read_index
     from hms.learning.stage import load_records
     from hms.learning.text import cached_text_vectors
+    from hms.profiles import load_profile
     from hms.search.evaluate import load_episodes, search_shards
-    from hms.shards import CorruptFileError
 
     root = faulty_run
     profile = load_profile("ci")
@@ -257,10 +255,10 @@ def test_every_fault_is_found_by_a_check_and_a_reader_and_a_plain_rerun_repairs_
 def test_a_kill_between_a_checkpoint_and_its_record_trains_again_to_the_same_bytes(faulty_run, runs_dir):
     """What a kill -9 after the checkpoint but before its record leaves: a new checkpoint beside no
     record (the record is written last). The model is trained again, to the same bytes."""
-    from hms.config import load_profile
     from hms.contents import differences, run_contents
+    from hms.core.shards import CorruptFileError, record_path
     from hms.learning.stage import load_records
-    from hms.shards import CorruptFileError, record_path
+    from hms.profiles import load_profile
 
     root = faulty_run
     record_path(root / "models" / "hms.json").unlink()
@@ -275,9 +273,9 @@ def test_a_kill_between_a_checkpoint_and_its_record_trains_again_to_the_same_byt
 
 
 def test_a_deleted_feature_cache_is_named_and_made_again_though_no_model_trains(faulty_run, runs_dir):
-    from hms.config import load_profile
     from hms.contents import differences, run_contents
     from hms.learning.stage import check_models, train_profile_models
+    from hms.profiles import load_profile
 
     root = faulty_run
     pooled = next((root / "features").glob("pooled_*.npz"))
@@ -292,11 +290,11 @@ def test_a_deleted_feature_cache_is_named_and_made_again_though_no_model_trains(
 
 
 def test_a_damaged_resume_state_is_not_used(tmp_path):
+    import torch
+
     from hms.learning.config import ModelConfig, TrainConfig
     from hms.learning.data import DatasetInfo
     from hms.learning.train import load_resume_state, save_resume_state
-
-    import torch
 
     cfg, tc, info = ModelConfig(), TrainConfig(epochs=2, batches_per_epoch=2), DatasetInfo("ci", "abc")
     path = tmp_path / "m.resume.pt"
@@ -321,7 +319,7 @@ def test_hms_run_prints_training_and_search_progress(ci_run, runs_dir, tmp_path)
     err = proc.stderr.replace("\r", "\n")
     import re
 
-    from hms.config import load_profile
+    from hms.profiles import load_profile
 
     models = list(load_profile("ci").training.models)
     for k, name in enumerate(models, 1):  # the bar of every model, finished, with its loss

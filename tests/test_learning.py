@@ -147,13 +147,13 @@ def test_every_object_has_its_own_features(data, variant):
 
 
 def test_object_crop_after_removals(dataset_dir, ci_profile):
-    from hms.dataset import load_shelf_layers
+    from hms.vision.layers import load_shelf_layers
 
     # a hidden object that a known removal sequence uncovers
     h, shelf, target = next((h, s, o) for h in load_split(dataset_dir, "test") for _, s in h.shelves()
                             for o in s.objects if o.removals)
     layers, stored = load_shelf_layers(layers_path(dataset_dir, shelf))
-    from hms.dataset import shelf_view
+    from hms.vision.layers import shelf_view
 
     view = shelf_view(ci_profile, layers)
     for oid, crop in stored.items():  # nothing removed: the crops the renders stage stored

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from hms.config import ConfigError
+from hms.core.errors import ConfigError
 from hms.learning.batch import collate, cosine, normalised_volume
 from hms.learning.config import VARIANTS, ModelConfig, TrainConfig
 from hms.learning.evaluate import SampleScores, bootstrap_accuracy, table1_accuracy

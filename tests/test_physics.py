@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hms.containers import load_container_models
-from hms.paths import assets_dir
-from hms.physics import Placement, ShelfWorld, drop_one_at_a_time, propose, settle
-from hms.placement import place_house
+from hms.core.paths import assets_dir
+from hms.physics.placement import place_house
+from hms.physics.proposal import Placement, propose
+from hms.physics.world import ShelfWorld, drop_one_at_a_time, settle
+from hms.world.containers import load_container_models
 
 
 @pytest.fixture(scope="module")
@@ -120,11 +121,11 @@ def test_proposals_draw_the_numbers_generator_uniform_draws():
 
 
 def test_stored_rotation_is_scipys_rotation_bit_for_bit():
-    """Shelves are rebuilt from stored quaternions through hms.physics.stored_rotation, scipy's
+    """Shelves are rebuilt from stored quaternions through hms.physics.world.stored_rotation, scipy's
     from_quat(...).as_matrix() without the object: the same bits, so the same rebuilt worlds."""
     from scipy.spatial.transform import Rotation
 
-    from hms.physics import stored_rotation
+    from hms.physics.world import stored_rotation
 
     rng = np.random.default_rng(3)
     for i in range(20000):

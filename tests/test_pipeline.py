@@ -6,8 +6,9 @@ import hashlib
 
 import pytest
 
-from hms.generation import build_placements, load_houses, shard_path, stage_dir
-from hms.scene_graph import read_houses
+from hms.houses.plan import load_houses, shard_path
+from hms.physics.stage import build_placements
+from hms.world.scene_graph import read_houses
 
 
 def _digests(folder):
@@ -52,7 +53,7 @@ def test_every_object_has_a_settled_pose(ci_run, ci_profile):
 
 
 def test_rerun_reuses_shards_and_regeneration_is_byte_identical(ci_run, ci_profile):
-    placements = stage_dir(ci_profile, "placements", "train").parent
+    placements = ci_profile.paths.stage("placements", "train").parent
     before = _digests(placements)
     again = build_placements(ci_profile)
     assert again.ran == [] and len(again.reused) == 3  # nothing to redo
@@ -85,12 +86,11 @@ def test_no_temporary_files_are_left_behind(ci_run, ci_profile):
     shard's stats and record, the library's and the dataset's index): no temporaries, no hidden
     half-written model folders, nothing unaccounted for. (Temporaries of killed runs:
     tests/test_faults.py.)"""
-    from hms.generation import STAGE_SHARDS
-    from hms.objects.build import library_shard_outputs, load_library
-    from hms.paths import profile_dir
-    from hms.shards import record_files, record_path, stats_path
+    from hms.core.shards import record_files, record_path, stats_path
+    from hms.houses.plan import STAGE_SHARDS
+    from hms.objects.stage import library_shard_outputs, load_library
 
-    root = profile_dir(ci_profile.name)
+    root = ci_profile.paths.root
     assert not list(root.rglob("*.tmp"))
     stages = [root / d for d in ("objects", "layouts", "placements", "renders", "dataset")]
     assert not [p for d in stages for p in d.rglob(".*")]
@@ -105,8 +105,8 @@ def test_no_temporary_files_are_left_behind(ci_run, ci_profile):
 
 
 def test_missing_upstream_gives_a_clear_error(runs_dir, profile_file):
-    from hms.config import load_profile
-    from hms.generation import build_layouts
+    from hms.layout.stage import build_layouts
+    from hms.profiles import load_profile
 
     profile = load_profile(profile_file(name="ci_empty"))
     with pytest.raises(FileNotFoundError, match=r"materialise the object_library asset first"):
@@ -118,7 +118,7 @@ def test_missing_upstream_gives_a_clear_error(runs_dir, profile_file):
 def test_stale_upstream_is_refused(ci_run, ci_profile, profile_file):
     """A stage never builds on shards made under other settings: after a seed change the
     placements' upstream (layouts of the old seed) is out of date."""
-    from hms.config import load_profile
+    from hms.profiles import load_profile
 
     reseeded = load_profile(profile_file(name="ci", edit=lambda d: d.update(seed=99)))
     with pytest.raises(FileNotFoundError, match=r"out of date for the current profile.*storage_layouts"):

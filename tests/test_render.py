@@ -5,13 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hms.containers import load_container_models
-from hms.dataset import container_model, render_shelf, shelf_objects
-from hms.generation import load_houses
-from hms.observe import ShelfView, square_crop
-from hms.paths import assets_dir
-from hms.placement import shelf_geometry
-from hms.render import ShelfRenderer, shelf_camera
+from hms.core.paths import assets_dir
+from hms.houses.plan import load_houses
+from hms.vision.layers import container_model, render_shelf, shelf_objects
+from hms.vision.observe import ShelfView, square_crop
+from hms.vision.render import ShelfRenderer, shelf_camera
+from hms.world.containers import load_container_models, shelf_geometry
 
 
 @pytest.fixture(scope="module")
@@ -161,17 +160,16 @@ def test_bbox_and_crops(ci_profile, ci_library, renderer):
 
 
 def test_render_check_data_on_disk(ci_run, ci_profile):
-    from hms.dataset import load_shelf_layers
-    from hms.paths import profile_dir
+    from hms.vision.layers import load_shelf_layers
 
     h = load_houses(ci_profile, "renders", "test")[0]
     for _, s in h.shelves():
-        layers, crops = load_shelf_layers(profile_dir(ci_profile.name) / s.render["layers"])
+        layers, crops = load_shelf_layers(ci_profile.paths.root / s.render["layers"])
         assert set(layers.objects) == {o.id for o in s.objects}
         assert set(crops) == {o.id for o in s.objects if o.detected}
         for crop in crops.values():
             assert crop.shape == (ci_profile.render.crop_size, ci_profile.render.crop_size, 3)
-        assert (profile_dir(ci_profile.name) / s.render["preview"]).exists()
+        assert (ci_profile.paths.root / s.render["preview"]).exists()
         for o in s.objects:
             assert o.detected == (o.visibility >= ci_profile.detector.min_visible)
             if not o.detected:

@@ -1,5 +1,5 @@
-"""Stored shelves stay at rest: 1 s of simulation after loading them (hms.verify.check_at_rest),
-and the generation's guarantee of it (the extended rebuild test in hms.placement._unstable)."""
+"""Stored shelves stay at rest: 1 s of simulation after loading them (hms.physics.checks.check_at_rest),
+and the generation's guarantee of it (the extended rebuild test in hms.physics.placement._unstable)."""
 
 from __future__ import annotations
 
@@ -9,10 +9,12 @@ import math
 import numpy as np
 import pytest
 
-from hms.generation import SPLITS, load_houses
-from hms.physics import AT_REST_MOTION, ShelfWorld, quat_to_matrix, rebuild_test
-from hms.placement import _unstable, shelf_geometry
-from hms.verify import check_at_rest
+from hms.core.geometry import quat_to_matrix
+from hms.houses.plan import SPLITS, load_houses
+from hms.physics.checks import check_at_rest
+from hms.physics.placement import _unstable
+from hms.physics.world import AT_REST_MOTION, ShelfWorld, rebuild_test
+from hms.world.containers import shelf_geometry
 
 
 @pytest.fixture(scope="module")

@@ -10,14 +10,13 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from hms.observe import ShelfView, square_crop
-from hms.render import Camera, ObjectLayer, ShelfLayers
-from hms.scene_graph import Container, House, ObjectInstance, Pose, Room, Shelf
+from hms.core.names import CONTAINER_POLICIES, EXTRA_CONTAINER_POLICIES, FIXED_CONTAINER_POLICIES, OBJECT_POLICIES
 from hms.search.env import HouseData, InvalidAction, SearchEnv, ShelfData
-from hms.search.names import (CONTAINER_POLICIES, EXTRA_CONTAINER_POLICIES, FIXED_CONTAINER_POLICIES,
-                              OBJECT_POLICIES)
 from hms.search.policies import EpisodePolicies, Resources
 from hms.search.procedure import run_search
+from hms.vision.observe import ShelfView, square_crop
+from hms.vision.render import Camera, ObjectLayer, ShelfLayers
+from hms.world.scene_graph import Container, House, ObjectInstance, Pose, Room, Shelf
 
 H, W = 20, 30
 FAR_BAY = 10.0  # the carcass behind every object: it hides nothing
@@ -114,8 +113,8 @@ def build_house(target: str = "t", shelves: dict | None = None, tmp_path=None, b
 
 @lru_cache(maxsize=1)
 def _priors():
-    from hms.config import load_profile
-    from hms.priors import load_priors
+    from hms.profiles import load_profile
+    from hms.world.priors import load_priors
 
     return load_priors(load_profile("ci"), "train")
 

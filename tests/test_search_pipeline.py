@@ -24,9 +24,9 @@ def episodes(ci_run, ci_profile):
 
 @pytest.fixture(scope="module")
 def test_houses(ci_run, ci_profile):
-    from hms.io import read_json
-    from hms.paths import profile_dir
-    from hms.scene_graph import House
+    from hms.core.io import read_json
+    from hms.core.paths import profile_dir
+    from hms.world.scene_graph import House
 
     root = profile_dir("ci") / "dataset"
     return [House.from_dict(read_json(root / "test" / r["file"])) for r in read_json(root / "index.json")["test"]]
@@ -36,7 +36,7 @@ def test_houses(ci_run, ci_profile):
 def table2_csv(ci_run, ci_profile):
     import pandas as pd
 
-    from hms.paths import profile_dir
+    from hms.core.paths import profile_dir
 
     return pd.read_csv(profile_dir("ci") / "tables" / "table2.csv")
 
@@ -69,7 +69,7 @@ def test_every_episode_found_its_target_within_the_bound(episodes, ci_profile):
 def test_episodes_replay_in_the_environment(episodes, test_houses, ci_profile):
     """Every recorded step is a valid action of a fresh environment on the real layers, and the
     replay ends where the episode did: found, with the same count."""
-    from hms.paths import profile_dir
+    from hms.core.paths import profile_dir
     from hms.search.env import HouseData, SearchEnv
 
     det = ci_profile.detector
@@ -134,8 +134,8 @@ def test_the_evaluation_does_not_depend_on_shard_size_or_workers(ci_run, ci_prof
                                                                  monkeypatch, episodes):
     """The ci evaluation (1 shard of 2 houses, 2 workers) rerun at 1 house a shard on 1 worker:
     the same episodes, every score and step; a second rerun reuses every shard."""
-    from hms.config import load_profile
-    from hms.paths import profile_dir
+    from hms.core.paths import profile_dir
+    from hms.profiles import load_profile
     from hms.search.evaluate import load_episodes, run_evaluation, search_shards
 
     runs = tmp_path / "runs"
@@ -166,7 +166,7 @@ def test_the_evaluation_does_not_depend_on_shard_size_or_workers(ci_run, ci_prof
 def test_the_tables_files_exist_and_are_valid(ci_run, ci_profile, test_houses):
     from PIL import Image
 
-    from hms.paths import profile_dir
+    from hms.core.paths import profile_dir
     from hms.search.evaluate import plan_pairs
 
     root = profile_dir("ci")
@@ -199,7 +199,7 @@ def test_the_tables_files_exist_and_are_valid(ci_run, ci_profile, test_houses):
 def test_tables_tex_escape_latex_special_characters(ci_run):
     import re
 
-    from hms.paths import profile_dir
+    from hms.core.paths import profile_dir
 
     for name in ("table2.tex", "table1.tex"):
         tex = (profile_dir("ci") / "tables" / name).read_text()

@@ -13,11 +13,13 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from hms.containers import load_container_models
+from hms.core.geometry import hull_vertices
+from hms.core.paths import assets_dir
 from hms.objects.library import ObjectLibrary
 from hms.objects.procedural import generate_model
-from hms.paths import assets_dir
-from hms.physics import Placement, ShelfWorld, _quat_angle, hull_vertices
+from hms.physics.proposal import Placement
+from hms.physics.world import ShelfWorld, _quat_angle
+from hms.world.containers import load_container_models
 
 SHOES = ("sports", "formal", "sandals")
 VARIANTS = 12

@@ -6,9 +6,11 @@ import hashlib
 
 import numpy as np
 
-from hms.generation import build_renders, build_split, load_dataset, load_houses, shard_path, stage_dir
-from hms.split import held_out_models, held_out_set
-from hms.verify import check_split
+from hms.dataset.checks import check_split
+from hms.dataset.stage import build_split, load_dataset
+from hms.houses.plan import load_houses, shard_path
+from hms.objects.held_out import held_out_models, held_out_set
+from hms.vision.stage import build_renders
 
 
 def test_one_model_per_category_is_held_out(ci_library, ci_profile):
@@ -61,9 +63,9 @@ def test_check_split_catches_violations(ci_run, ci_profile, ci_library):
 
 def test_planting_hides_a_held_out_object(ci_run, ci_profile, ci_library):
     """A test house whose held-out objects are all visible gets one planted behind another."""
-    from hms.generation import _renderer
-    from hms.physics import ShelfWorld
-    from hms.planting import ensure_hidden_held_out, hidden_held_out
+    from hms.physics.planting import ensure_hidden_held_out, hidden_held_out
+    from hms.physics.world import ShelfWorld
+    from hms.vision.render import process_renderer
 
     held = held_out_set(ci_library, ci_profile)
     house = load_houses(ci_profile, "renders", "test")[0]
@@ -71,7 +73,7 @@ def test_planting_hides_a_held_out_object(ci_run, ci_profile, ci_library):
     for _, s in house.shelves():
         hiding = {oc for o in s.objects if o.model_id in held for oc in (o.occluders or [])}
         s.objects = [o for o in s.objects if o.id not in hiding or o.model_id in held]
-    renderer = _renderer(ci_profile)
+    renderer = process_renderer(ci_profile)
     if hidden_held_out(house, ci_library, ci_profile, renderer, held):  # hidden by held-out ones: drop those too
         for _, s in house.shelves():
             s.objects = [o for o in s.objects if o.model_id in held or not o.occluders]
@@ -92,8 +94,8 @@ def test_renders_and_split_are_byte_identical_when_regenerated(ci_run, ci_profil
         return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
                 for p in sorted(folder.rglob("*")) if p.is_file() and not p.name.endswith(".stats.json")}
 
-    renders = stage_dir(ci_profile, "renders", "test")
-    dataset = stage_dir(ci_profile, "dataset", "test")
+    renders = ci_profile.paths.stage("renders", "test")
+    dataset = ci_profile.paths.stage("dataset", "test")
     before_r, before_d = digest(renders), digest(dataset)
     shard_path(ci_profile, "renders", "test", 0).unlink()
     for p in renders.rglob("*.npz"):
@@ -105,7 +107,7 @@ def test_renders_and_split_are_byte_identical_when_regenerated(ci_run, ci_profil
 
 
 def test_npz_writer_is_reproducible(tmp_path):
-    from hms.npz import load_npz, save_npz
+    from hms.core.npz import load_npz, save_npz
 
     arrays = {"a": np.arange(10, dtype=np.float32), "b": np.array(["x", "yz"], dtype="<U4")}
     save_npz(tmp_path / "1.npz", arrays)
@@ -121,7 +123,7 @@ def test_npz_writer_is_reproducible(tmp_path):
 
 
 def test_visible_height_bins_and_median():
-    from hms.dataset import HEIGHT_BIN_NAMES, height_bin, height_histogram, histogram_quantile, visible_height_px
+    from hms.vision.layers import HEIGHT_BIN_NAMES, height_bin, height_histogram, histogram_quantile, visible_height_px
 
     assert [height_bin(v) for v in (0, 15.9, 16, 63, 64, 127, 128, 900)] == [
         "0-16", "0-16", "16-32", "48-64", "64-96", "96-128", "128+", "128+"]
@@ -137,11 +139,11 @@ def test_visible_height_bins_and_median():
 def test_render_stats_count_every_object_by_visible_height(ci_run, ci_profile):
     import json
 
-    from hms.dataset import height_histogram
-    from hms.shards import stats_path
+    from hms.core.shards import stats_path
+    from hms.vision.layers import height_histogram
 
     for split in ("train", "test"):
-        for shard in sorted(stage_dir(ci_profile, "renders", split).glob("shard-[0-9]*[0-9].json")):
+        for shard in sorted(ci_profile.paths.stage("renders", split).glob("shard-[0-9]*[0-9].json")):
             stats = json.loads(stats_path(shard).read_text())
             assert sum(height_histogram(stats, "visible_height_px_all").values()) == stats["objects"]
             assert sum(height_histogram(stats, "visible_height_px").values()) == stats["detected"]

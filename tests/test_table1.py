@@ -9,11 +9,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hms.learning.stage import PAPER_ROWS, load_records, tables_dir
+from hms.learning.stage import PAPER_ROWS, load_records
 
 
 def test_table1_has_every_paper_row_with_the_papers_numbers(ci_run, ci_profile):
-    df = pd.read_csv(tables_dir(ci_profile) / "table1.csv")
+    df = pd.read_csv(ci_profile.paths.tables / "table1.csv")
     rows = list(df["row"])
     assert [r for r, _, _ in PAPER_ROWS] == rows[: len(PAPER_ROWS)]
     assert {"most_likely_by_type", "hms_minilm", "hms_frozen_efficientnet"} <= set(rows)
@@ -28,8 +28,8 @@ def test_table1_has_every_paper_row_with_the_papers_numbers(ci_run, ci_profile):
     # baselines without a column leave it empty
     assert np.isnan(df[df.row == "nearest"].iloc[0].container)
     assert np.isnan(df[df.row == "most_likely"].iloc[0].object)
-    md = (tables_dir(ci_profile) / "table1.md").read_text()
-    tex = (tables_dir(ci_profile) / "table1.tex").read_text()
+    md = (ci_profile.paths.tables / "table1.md").read_text()
+    tex = (ci_profile.paths.tables / "table1.tex").read_text()
     assert "| hms |" in md and "\\begin{tabular}" in tex
 
 
@@ -49,7 +49,7 @@ def test_every_model_is_an_mlflow_run_with_its_checkpoint(ci_run, ci_profile):
 
 
 def test_a_rerun_reuses_trained_models_and_retrains_a_changed_one(ci_run, ci_profile):
-    from hms.config import ModelSpec
+    from hms.core.config import ModelSpec
     from hms.learning.stage import train_profile_models
 
     again = train_profile_models(ci_profile)
@@ -62,7 +62,7 @@ def test_a_rerun_reuses_trained_models_and_retrains_a_changed_one(ci_run, ci_pro
 
 
 def _graph_and_sample(ci_profile):
-    from hms.generation import load_dataset
+    from hms.dataset.stage import load_dataset
     from hms.learning.evaluate import evaluation_samples
     from hms.learning.features import featurise_split
     from hms.learning.text import build_text_vectors
@@ -75,7 +75,7 @@ def _graph_and_sample(ci_profile):
 
 def test_nearest_and_largest_rank_the_shelfs_objects_as_defined(ci_run, ci_profile):
     from hms.learning.baselines import baseline_scores
-    from hms.priors import load_priors
+    from hms.world.priors import load_priors
 
     test, graphs, samples = _graph_and_sample(ci_profile)
     priors = load_priors(ci_profile, "train")
@@ -107,7 +107,7 @@ def test_word_vector_similarity_is_the_raw_cosine_of_label_and_description(ci_ru
     from hms.learning.baselines import baseline_scores
     from hms.learning.features import place_rows
     from hms.learning.text import words
-    from hms.priors import load_priors
+    from hms.world.priors import load_priors
 
     vocab = {w: i for i, w in enumerate(pd.read_parquet(Path(ROOT) / "glove_6B_index.parquet")["index"])}
     emb = np.load(Path(ROOT) / "glove_6B_50d_emb.npy", mmap_mode="r")
@@ -138,7 +138,7 @@ def test_word_vector_similarity_is_the_raw_cosine_of_label_and_description(ci_ru
 
 def test_most_likely_is_a_distribution_over_rooms_and_labels(ci_profile):
     from hms.learning.baselines import most_likely_tables
-    from hms.priors import load_priors
+    from hms.world.priors import load_priors
 
     priors = load_priors(ci_profile, "train")
     rooms, labels = most_likely_tables(priors)
@@ -153,7 +153,7 @@ def test_most_likely_is_a_distribution_over_rooms_and_labels(ci_profile):
 
 def test_most_likely_by_type_scores_the_targets_own_path_one(ci_run, ci_profile):
     from hms.learning.baselines import baseline_scores
-    from hms.priors import load_priors
+    from hms.world.priors import load_priors
 
     test, graphs, samples = _graph_and_sample(ci_profile)
     scores, (has_c, has_o) = baseline_scores("most_likely_by_type", graphs, test, samples, load_priors(ci_profile, "train"))
@@ -180,7 +180,8 @@ def test_hms_tables_prints_table1(ci_run, ci_profile, capsys):
 
 
 def test_a_bad_model_in_a_profile_is_refused_before_any_work(profile_file):
-    from hms.config import ConfigError, load_profile
+    from hms.core.errors import ConfigError
+    from hms.profiles import load_profile
 
     path = profile_file("cibad", lambda d: d.update(training={"models": {"m": {"backbone": "vgg16"}}}))
     with pytest.raises(ConfigError, match=r"training\.models\.m\.backbone: unknown value 'vgg16'"):

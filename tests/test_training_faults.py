@@ -86,16 +86,15 @@ def test_a_foreign_or_broken_resume_state_is_not_used(tmp_path):
 def test_a_truncated_checkpoint_is_trained_again(ci_run, ci_profile, runs_dir, tmp_path, monkeypatch):
     """The record's sha256 no longer matches: the model is retrained (not reused); a truncated
     checkpoint that a later stage reads is refused naming its path."""
-    from tests.conftest import copy_tree
-
     from hms.learning.checkpoint import CheckpointError, load_checkpoint
-    from hms.learning.stage import models_dir, train_profile_models
+    from hms.learning.stage import train_profile_models
+    from tests.conftest import copy_tree
 
     runs = tmp_path / "runs"
     for d in ("dataset", "renders", "features", "models", "objects"):
         copy_tree(runs_dir / "ci" / d, runs / "ci" / d)
     monkeypatch.setenv("HMS_RUNS", str(runs))
-    ckpt = models_dir(ci_profile) / "hms_no_object_image.pt"
+    ckpt = ci_profile.paths.models / "hms_no_object_image.pt"
     ckpt.write_bytes(ckpt.read_bytes()[:1000])
     with pytest.raises(CheckpointError, match=str(ckpt)):
         load_checkpoint(ckpt)

@@ -13,28 +13,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from hms.config import Profile
-from hms.paths import profile_dir
-from hms.shards import require_intact, write_record
+from hms.core.config import Profile
+from hms.core.shards import require_intact, write_record
 
 COLUMNS = ["episode", "house", "target", "description", "row", "column", "actions", "found", "passes", "bound_hit",
            "logged", "mcap", "rrd", "mcap_bytes"]
 
 
-def episodes_dir(profile: Profile) -> Path:
-    """Where the logs go: ``runs/<profile>/search/episodes/<house>/<row>__<column>.{mcap,rrd}``
-    (inside the search stage's folder: its shards' records list them, and a pair no longer
-    logged has its files pruned)."""
-    return profile_dir(profile.name) / "search" / "episodes"
-
-
-def index_path(profile: Profile) -> Path:
-    return profile_dir(profile.name) / "search" / "episodes.parquet"
-
-
 def log_paths(profile: Profile, house: str, row: str, column: str) -> tuple[Path, Path]:
     """Where an episode's MCAP and RRD files go."""
-    d = episodes_dir(profile) / house
+    d = profile.paths.episodes / house
     return d / f"{row}__{column}.mcap", d / f"{row}__{column}.rrd"
 
 
@@ -42,7 +30,7 @@ def build_index(profile: Profile, episodes) -> "pd.DataFrame":  # noqa: F821
     """The index of ``episodes`` (the evaluation's DataFrame, one row per episode)."""
     import pandas as pd
 
-    root = profile_dir(profile.name)
+    root = profile.paths.root
     rows = []
     for e in episodes.to_dict("records"):
         mcap, rrd = log_paths(profile, e["house"], e["row"], e["column"])
@@ -61,19 +49,19 @@ def build_index(profile: Profile, episodes) -> "pd.DataFrame":  # noqa: F821
 def write_index(profile: Profile, df) -> Path:
     import io
 
-    from hms.io import atomic_write_bytes
+    from hms.core.io import atomic_write_bytes
 
     buf = io.BytesIO()
     df.to_parquet(buf, index=False)
-    atomic_write_bytes(index_path(profile), buf.getvalue())
-    write_record(index_path(profile), [], "", "search/episodes")  # search/episodes.files.json
-    return index_path(profile)
+    atomic_write_bytes(profile.paths.episode_index, buf.getvalue())
+    write_record(profile.paths.episode_index, [], "", "search/episodes")  # search/episodes.files.json
+    return profile.paths.episode_index
 
 
 def read_index(profile: Profile):
     import pandas as pd
 
-    path = index_path(profile)
+    path = profile.paths.episode_index
     if not path.exists():
         raise FileNotFoundError(f"{path} is missing: materialise search_episodes first "
                                 f"(hms run --profile {profile.name} --select '*search_episodes')")

@@ -21,8 +21,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from hms.core.io import atomic_path
 from hms.episodes.timeline import Timeline
-from hms.io import atomic_path
 
 SCHEMAS = {
     "hms.Episode": {"type": "object", "properties": {

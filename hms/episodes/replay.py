@@ -14,8 +14,9 @@ import shutil
 import sys
 from pathlib import Path
 
-from hms.config import ConfigError, Profile
-from hms.paths import profile_dir, runs_dir
+from hms.core.config import Profile
+from hms.core.errors import ConfigError
+from hms.core.paths import runs_dir
 
 
 def resolve_recording(profile: Profile, episode: str) -> Path:
@@ -51,7 +52,7 @@ def resolve_recording(profile: Profile, episode: str) -> Path:
     if not row["logged"]:
         raise ConfigError(f"episode {episode!r} was not logged: search.log_pairs limits the logs to "
                           f"{', '.join(profile.search.log_pairs or []) or 'none'}; add its pair and rerun search_episodes")
-    path = (profile_dir(profile.name) / row["rrd"]).resolve()
+    path = (profile.paths.root / row["rrd"]).resolve()
     if not path.is_relative_to(root) or not path.is_file():
         raise FileNotFoundError(f"{path}: the episode's recording is missing; rerun search_episodes to rewrite it")
     return _verified(profile, path)
@@ -62,9 +63,9 @@ def _verified(profile: Profile, path: Path) -> Path:
     with other bytes than it has now (a recording damaged since it was written)."""
     import json
 
-    from hms.shards import CorruptFileError, file_digest
+    from hms.core.shards import CorruptFileError, file_digest
 
-    search = (profile_dir(profile.name) / "search").resolve()
+    search = (profile.paths.search).resolve()
     if not path.is_relative_to(search):
         return path  # another profile's recording: its own records are not read here
     rel = path.relative_to(search).as_posix()

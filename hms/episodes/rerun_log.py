@@ -13,8 +13,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from hms.core.io import atomic_path
 from hms.episodes.timeline import Timeline
-from hms.io import atomic_path
 
 os.environ.setdefault("RERUN_ANALYTICS", "0")  # nothing leaves the machine
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from hms.config import ConfigError
+from hms.core.errors import ConfigError
 from hms.learning.config import BACKBONES
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)

@@ -32,8 +32,9 @@ import numpy as np
 from hms.learning.evaluate import SampleScores
 from hms.learning.features import CONTAINER, ROOM, SHELF, GraphFeatures
 from hms.learning.sampler import GraphSample
-from hms.priors import Priors
-from hms.scene_graph import House
+from hms.world.priors import Priors
+from hms.world.scene_graph import House
+
 
 def _cosine(a: np.ndarray, b: np.ndarray) -> float:
     na, nb = float(np.linalg.norm(a)), float(np.linalg.norm(b))

@@ -17,8 +17,7 @@ from pathlib import Path
 
 import torch
 
-from hms.io import atomic_write_bytes
-
+from hms.core.io import atomic_write_bytes
 from hms.learning.config import ModelConfig
 from hms.learning.data import DatasetInfo
 from hms.learning.model import HMSModel

@@ -3,7 +3,7 @@
 ``ModelConfig`` fixes everything that changes the network's parameters or its inputs (a
 checkpoint stores it and is refused under another one); ``TrainConfig`` fixes the schedule, the
 seed and the device (they change the weights a run ends with, not what they mean). Every bad
-value raises :class:`hms.config.ConfigError` naming the key (``model.backbone``, ...), before any
+value raises :class:`hms.core.errors.ConfigError` naming the key (``model.backbone``, ...), before any
 work starts.
 """
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields, replace
 
-from hms.config import ConfigError
+from hms.core.errors import ConfigError
 
 #: the paper's model and its ablations (Table I rows learned by a network)
 VARIANTS = ("hms", "no_message_passing", "no_object_label", "no_object_image", "context_vector")
@@ -146,6 +146,6 @@ def train_preset(name: str, **overrides) -> TrainConfig:
 
 
 def model_config_of(spec) -> ModelConfig:
-    """The ModelConfig of a profile's ``training.models`` entry (hms.config.ModelSpec), validated."""
+    """The ModelConfig of a profile's ``training.models`` entry (hms.core.config.ModelSpec), validated."""
     return ModelConfig(variant=spec.variant, text_encoder=spec.text_encoder, backbone=spec.backbone,
                        frozen_backbone=spec.frozen_backbone).validate()

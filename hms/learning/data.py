@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hms.io import read_json
-from hms.scene_graph import House, Shelf
+from hms.core.io import read_json
+from hms.world.scene_graph import House, Shelf
 
 SPLITS = ("train", "test")
 

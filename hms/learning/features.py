@@ -28,9 +28,9 @@ import numpy as np
 
 from hms.learning.data import layers_path, load_start_crops
 from hms.learning.text import SHELF_TEXT, TextVectors
-from hms.observe import ShelfView, square_crop
-from hms.render import ShelfLayers
-from hms.scene_graph import House, ObjectInstance, Shelf
+from hms.vision.observe import ShelfView, square_crop
+from hms.vision.render import ShelfLayers
+from hms.world.scene_graph import House, ObjectInstance, Shelf
 
 ROOM, CONTAINER, SHELF = 0, 1, 2  # place levels
 

@@ -30,10 +30,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from hms.config import Profile
-from hms.io import atomic_write_text, read_record
-from hms.paths import profile_dir
-from hms.shards import file_digest, record_files, record_path, require_intact, stats_path, verify_record, write_record
+from hms.core.config import Profile
+from hms.core.io import atomic_write_text, read_record
+from hms.core.shards import (
+    file_digest,
+    record_files,
+    record_path,
+    require_intact,
+    stats_path,
+    verify_record,
+    write_record,
+)
 
 #: Table I rows in the paper's order, then the rows beyond it; (row, how it is scored, paper key)
 PAPER_ROWS = (
@@ -50,23 +57,15 @@ PAPER_ROWS = (
 EXTRA_BASELINES = ("most_likely_by_type",)
 
 
-def models_dir(profile: Profile) -> Path:
-    return profile_dir(profile.name) / "models"
-
-
-def tables_dir(profile: Profile) -> Path:
-    return profile_dir(profile.name) / "tables"
-
-
 def mlflow_uri(profile: Profile) -> str:
     """The profile's MLflow store: SQLite under ``runs/<profile>/mlflow/`` (artifacts beside it)."""
-    d = profile_dir(profile.name) / "mlflow"
+    d = profile.paths.mlflow
     d.mkdir(parents=True, exist_ok=True)
     return f"sqlite:///{d / 'mlflow.db'}"
 
 
 def dataset_dir(profile: Profile) -> Path:
-    return profile_dir(profile.name) / "dataset"
+    return profile.paths.dataset
 
 
 #: the fields of a model's record that are not reproducible (run id, timings): kept apart in
@@ -100,8 +99,8 @@ class ModelRecord:
 
 def model_paths(profile: Profile, name: str) -> tuple[Path, Path]:
     """(record ``models/<name>.json``, checkpoint ``models/<name>.pt``); the record of their
-    bytes is ``models/<name>.files.json`` (:func:`hms.shards.record_path`)."""
-    return models_dir(profile) / f"{name}.json", models_dir(profile) / f"{name}.pt"
+    bytes is ``models/<name>.files.json`` (:func:`hms.core.shards.record_path`)."""
+    return profile.paths.models / f"{name}.json", profile.paths.models / f"{name}.pt"
 
 
 def model_digest(config: dict, training: dict, fingerprint: str) -> str:
@@ -146,14 +145,14 @@ def _train_config(profile: Profile):
 
 def feature_caches(profile: Profile) -> list[Path]:
     """The caches of the training stage that exist: text vectors, pooled crop features."""
-    d = profile_dir(profile.name) / "features"
+    d = profile.paths.features
     return sorted(d.glob("*.npz")) if d.is_dir() else []
 
 
 def model_caches(profile: Profile, config) -> list[Path]:
     """The feature caches a model's training reads: its encoder's text vectors and, for a frozen
     backbone, the pooled features of every crop."""
-    d = profile_dir(profile.name) / "features"
+    d = profile.paths.features
     caches = [d / f"text_{config.text_encoder}.npz"]
     if config.uses_images and config.frozen_backbone:
         caches.append(d / f"pooled_{config.backbone}_{config.image_size}px.npz")
@@ -182,12 +181,12 @@ def train_profile_models(profile: Profile, progress: TrainProgress | None = None
     tc = _train_config(profile)
     resolve_device(tc.device)  # a missing GPU stops here, before any work
     info = dataset_info(data_dir)
-    out_dir = models_dir(profile)
+    out_dir = profile.paths.models
     out_dir.mkdir(parents=True, exist_ok=True)
     from hms.learning.tracking import mark_interrupted_runs
 
     mark_interrupted_runs(mlflow_uri(profile), f"hms-{profile.name}")  # runs of trainings killed earlier
-    features = profile_dir(profile.name) / "features"
+    features = profile.paths.features
     damaged = {c for c in feature_caches(profile) if verify_record(c)}
     records, prepared = [], {}
     # one text encoder's models one after the other, so that its featurised data (the crops of
@@ -288,7 +287,7 @@ def paper_table1() -> dict:
     """The paper's Table I (``assets/paper_results.yaml``, from the shared reference)."""
     import yaml
 
-    from hms.paths import assets_dir
+    from hms.core.paths import assets_dir
 
     return yaml.safe_load((assets_dir() / "paper_results.yaml").read_text())["table1_accuracy"]
 
@@ -298,18 +297,18 @@ def build_table1(profile: Profile, records: list[ModelRecord]):
     accuracy (%) with 95% bootstrap intervals over test graphs, beside the paper's numbers."""
     import pandas as pd
 
-    from hms.generation import load_dataset
+    from hms.dataset.stage import load_dataset
     from hms.learning.baselines import baseline_scores
     from hms.learning.evaluate import evaluation_samples, table1_accuracy
     from hms.learning.features import featurise_split
     from hms.learning.text import build_text_vectors
-    from hms.priors import load_priors
+    from hms.world.priors import load_priors
 
     tc = _train_config(profile)
     paper = paper_table1()
     test = load_dataset(profile, "test")
     train = load_dataset(profile, "train")
-    text = build_text_vectors(train + test, "glove", profile_dir(profile.name) / "features" / "text_glove.npz")
+    text = build_text_vectors(train + test, "glove", profile.paths.features / "text_glove.npz")
     graphs = featurise_split(test, text, None, with_crops=False)
     samples = evaluation_samples(graphs, tc.eval_seed, tc.eval_draws)
     priors = load_priors(profile, "train")
@@ -373,13 +372,13 @@ def table_markdown(df) -> str:
 
 def write_table1(profile: Profile, df) -> dict[str, Path]:
     """CSV, Markdown and LaTeX under ``runs/<profile>/tables/``."""
-    from hms.io import write_table_files
+    from hms.core.io import write_table_files
 
     tex = df[["row", "container", "paper_container", "object", "paper_object"]].to_latex(
         index=False, na_rep="--", float_format="%.1f", escape=True,
         caption=f"Table I on the {profile.name} profile: accuracy (\\%) on the test split, balanced pairs, threshold 0.5",
         label="tab:table1")
-    paths = write_table_files(tables_dir(profile), "table1", df.to_csv(index=False),
+    paths = write_table_files(profile.paths.tables, "table1", df.to_csv(index=False),
                               f"# Table I ({profile.name})\n\n" + table_markdown(df) + "\n", tex)
     write_record(paths["csv"], paths.values(), "", "tables/table1")  # tables/table1.files.json
     return paths
@@ -388,7 +387,7 @@ def write_table1(profile: Profile, df) -> dict[str, Path]:
 def check_table(profile: Profile, stem: str, asset: str) -> tuple[list[str], dict]:
     """``files_intact`` of a table's asset: its files (``tables/<stem>.*``) against
     ``tables/<stem>.files.json``; (problems, summary)."""
-    output = tables_dir(profile) / (f"{stem}.md" if stem == "tables" else f"{stem}.csv")
+    output = profile.paths.tables / (f"{stem}.md" if stem == "tables" else f"{stem}.csv")
     hint = f"rerun {asset} (hms run --profile {profile.name} --select {asset}) to regenerate it"
     return [f"{p}: {hint}" for p in verify_record(output)], {"files": len(record_files(output))}
 
@@ -409,13 +408,13 @@ def load_records(profile: Profile) -> list[ModelRecord]:
 def text_report(profile: Profile) -> dict:
     """Per text encoder the models use: texts encoded and out-of-vocabulary words (from the
     cached vectors of the profile's dataset; encodes what the cache lacks)."""
-    from hms.generation import load_dataset
+    from hms.dataset.stage import load_dataset
     from hms.learning.text import build_text_vectors
 
     houses = load_dataset(profile, "train") + load_dataset(profile, "test")
     out = {}
     for enc in sorted({s.text_encoder for s in profile.training.models.values()}):
-        r = build_text_vectors(houses, enc, profile_dir(profile.name) / "features" / f"text_{enc}.npz").report()
+        r = build_text_vectors(houses, enc, profile.paths.features / f"text_{enc}.npz").report()
         out[enc] = {"texts": r["texts"], "texts_with_oov": r["texts_with_oov"], "oov_words": len(r["oov_words"]),
                     "most_common_oov": dict(list(r["oov_words"].items())[:15]),
                     "texts_without_vector": r["texts_without_vector"]}

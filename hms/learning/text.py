@@ -25,11 +25,11 @@ from typing import Iterable, Protocol
 
 import numpy as np
 
-from hms.config import ConfigError
+from hms.core.errors import ConfigError
+from hms.core.npz import load_npz, save_npz
+from hms.core.shards import require_intact, verify_record, write_record
 from hms.learning.config import TEXT_ENCODERS
-from hms.npz import load_npz, save_npz
-from hms.scene_graph import House
-from hms.shards import require_intact, verify_record, write_record
+from hms.world.scene_graph import House
 
 #: the label of every shelf node (the authors' code gives all shelves the word "shelf")
 SHELF_TEXT = "shelf"
@@ -176,7 +176,7 @@ def _read_cache(path: Path, encoder: str, strict: bool = False) -> dict[str, tup
             require_intact(path, "rerun the stage that writes it (a plain hms run regenerates it)")
         return {}
     a = load_npz(path)
-    if str(a["encoder"].reshape(-1)[0]) != encoder:  # hms.npz stores 0-d arrays as 1-d
+    if str(a["encoder"].reshape(-1)[0]) != encoder:  # hms.core.npz stores 0-d arrays as 1-d
         return {}
     return {str(t): (v, [w for w in str(o).split(" ") if w]) for t, v, o in zip(a["texts"], a["vectors"], a["oov"])}
 

@@ -30,7 +30,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from hms.config import ConfigError
+from hms.core.errors import ConfigError
+from hms.core.npz import load_npz, save_npz
+from hms.core.shards import record_path, verify_record, write_record
 from hms.learning.backbones import CropEncoder, backbone_features
 from hms.learning.batch import GraphBatch, collate
 from hms.learning.checkpoint import save_checkpoint
@@ -41,8 +43,6 @@ from hms.learning.features import GraphFeatures, featurise_split
 from hms.learning.model import HMSModel
 from hms.learning.sampler import Sampler
 from hms.learning.text import TextVectors, build_text_vectors
-from hms.npz import load_npz, save_npz
-from hms.shards import record_path, verify_record, write_record
 
 ProgressFn = Callable[[int, int, dict], None]  # step, steps, metrics
 
@@ -210,7 +210,7 @@ def save_resume_state(path: Path, state: dict, config: ModelConfig, tc: TrainCon
     written atomically: a kill -9 at any moment leaves the previous epoch's state or this one."""
     import io
 
-    from hms.io import atomic_write_bytes
+    from hms.core.io import atomic_write_bytes
 
     buf = io.BytesIO()
     torch.save({"format": "hms-resume-1", "model_config": config.to_dict(), "train_config": tc.to_dict(),

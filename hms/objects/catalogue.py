@@ -34,11 +34,12 @@ import numpy as np
 import trimesh
 from PIL import Image
 
-from hms.config import ConfigError, load_yaml
+from hms.core.errors import ConfigError
+from hms.core.paths import assets_dir
+from hms.core.yaml_file import load_yaml
 from hms.objects.library import ObjectModel, normalise_description
 from hms.objects.mesh_tools import MAX_VISUAL_FACES, decimate_textured, import_model
 from hms.objects.procedural import COLOURS, generate_model
-from hms.paths import assets_dir
 
 CATALOGUE = "objects/catalogue.csv"
 SOURCES = "objects/sources.yaml"

@@ -11,10 +11,11 @@ from __future__ import annotations
 
 from collections import defaultdict
 from dataclasses import asdict, dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
-from hms.io import atomic_write_text, read_json
-from hms.scene_graph import dumps
+from hms.core.io import atomic_write_text, read_json
+from hms.world.scene_graph import dumps
 
 
 def normalise_description(text: str) -> str:
@@ -126,7 +127,7 @@ class ObjectLibrary:
 
     def check_covers(self, categories: set[str], where: str) -> None:
         """Raise a clear error when a category used by the priors has no model."""
-        from hms.config import ConfigError
+        from hms.core.errors import ConfigError
 
         have = self.by_category()
         missing = sorted(c for c in categories if not have.get(c))
@@ -136,3 +137,14 @@ class ObjectLibrary:
                 f"{'has' if len(missing) == 1 else 'have'} no object models in the library at {self.root} "
                 "(add models to the catalogue or change the priors)"
             )
+
+
+@lru_cache(maxsize=8192)
+def model_file(root: Path, rel: str) -> str:
+    """``str(library.path(rel))`` for a library at ``root`` (cached: a path join per object and
+    per proposal adds up over a profile)."""
+    return str(root / rel)
+
+
+def collision_file(library: ObjectLibrary, model: ObjectModel) -> str:
+    return model_file(library.root, model.collision_mesh)

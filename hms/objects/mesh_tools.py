@@ -176,7 +176,7 @@ def decimate_textured(mesh: trimesh.Trimesh, max_faces: int) -> trimesh.Trimesh:
     """
     if len(mesh.faces) <= max_faces:
         return mesh
-    from hms.config import ConfigError
+    from hms.core.errors import ConfigError
 
     try:
         import pymeshlab
@@ -235,7 +235,7 @@ def write_model_meshes(mesh: trimesh.Trimesh, out_dir: Path) -> dict:
     """
     import tempfile
 
-    from hms.io import replace_dir
+    from hms.core.io import replace_dir
 
     final_dir = out_dir
     final_dir.parent.mkdir(parents=True, exist_ok=True)

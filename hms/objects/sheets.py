@@ -14,21 +14,21 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from hms.io import atomic_write_bytes
+from hms.core.io import atomic_write_bytes
 from hms.objects.library import ObjectLibrary
 
 TILE = 160
 
 
 def _render_model(client, p, library: ObjectLibrary, model, half_extent: float) -> np.ndarray:
-    from hms.render import BACKGROUND_Z, LIGHT_DIRECTION
+    from hms.core.bullet import BACKGROUND_Z, LIGHT_DIRECTION
 
     client.resetSimulation()
     pose = max(model.stable_poses, key=lambda s: (s.upright, s.probability))
     vis = client.createVisualShape(p.GEOM_MESH, fileName=str(library.path(model.visual_mesh)))
     from scipy.spatial.transform import Rotation
 
-    from hms.physics import hull_vertices
+    from hms.core.geometry import hull_vertices
 
     verts = hull_vertices(str(library.path(model.collision_mesh))) @ Rotation.from_quat(pose.orientation).as_matrix().T
     z0 = -verts[:, 2].min()
@@ -47,7 +47,7 @@ def _render_model(client, p, library: ObjectLibrary, model, half_extent: float) 
 
 
 def contact_sheet(library: ObjectLibrary, models) -> Image.Image:
-    from hms.physics import bullet_client
+    from hms.core.bullet import bullet_client
 
     p, client = bullet_client()
     try:

@@ -11,7 +11,7 @@ Definitions:
   now), ``remove_object`` (an object the detector reports on the shelf it looks at).
 - The detector reports every object with at least ``min_visible`` of its pixels visible (0.7 in
   the paper): its class label, the box of its visible pixels and a crop. Visibility after
-  removals comes from the shelf's depth layers (:class:`hms.observe.ShelfView`), never from a new
+  removals comes from the shelf's depth layers (:class:`hms.vision.observe.ShelfView`), never from a new
   render. An object detected for the first time gets its crop cut from the composite of the
   objects still on the shelf; an object detected before keeps its first crop (the detector's
   picture of it) and gets its current box.
@@ -36,9 +36,9 @@ import numpy as np
 
 from hms.learning.data import layers_path
 from hms.learning.features import CONTAINER, ROOM, SHELF, ObjectDetection, place_rows
-from hms.observe import ShelfView, square_crop
-from hms.render import ShelfLayers
-from hms.scene_graph import House, ObjectInstance, Shelf
+from hms.vision.observe import ShelfView, square_crop
+from hms.vision.render import ShelfLayers
+from hms.world.scene_graph import House, ObjectInstance, Shelf
 
 ACTION_KINDS = ("enter_room", "open_container", "look_shelf", "remove_object")
 
@@ -119,7 +119,7 @@ class HouseData:
 
     def shelf_data(self, key: str) -> ShelfData:
         if key not in self._data:
-            from hms.dataset import load_shelf_layers
+            from hms.vision.layers import load_shelf_layers
 
             shelf = self.shelves[key]
             layers, crops = load_shelf_layers(layers_path(self.dataset_dir, shelf))

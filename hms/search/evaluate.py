@@ -24,13 +24,12 @@ import time
 from collections import Counter
 from dataclasses import dataclass
 from functools import lru_cache
-from pathlib import Path
 from typing import Callable
 
-from hms.config import Profile
-from hms.paths import assets_dir, profile_dir
-from hms.search.names import FIXED_CONTAINER_POLICIES, OBJECT_POLICY_MODEL
-from hms.shards import FILES, Shard, StageResult, kept_file, run_shards
+from hms.core.config import Profile
+from hms.core.names import FIXED_CONTAINER_POLICIES, OBJECT_POLICY_MODEL
+from hms.core.paths import assets_dir
+from hms.core.shards import FILES, Shard, StageResult, kept_file, run_shards
 
 #: the stage's own files besides the shard files (for pruning stale ones)
 SEARCH_FILES = ("figures/example_*.png", "episodes/*/*.mcap", "episodes/*/*.rrd")
@@ -38,10 +37,6 @@ SEARCH_FILES = ("figures/example_*.png", "episodes/*/*.mcap", "episodes/*/*.rrd"
 ALWAYS_LOGGED = ("hms x hms", "oracle x oracle")
 #: encoder of each non-model container policy that reads text vectors
 POLICY_TEXT = {"word_vector": "glove", "sentence_similarity": "minilm"}
-
-
-def search_dir(profile: Profile) -> Path:
-    return profile_dir(profile.name) / "search"
 
 
 @dataclass(frozen=True)
@@ -88,16 +83,16 @@ def plan_pairs(profile: Profile) -> PairPlan:
         else:
             skipped.append((c, f"needs the model {m}, not in training.models"))
     if not rows or not cols:
-        from hms.config import ConfigError
+        from hms.core.errors import ConfigError
 
         raise ConfigError(f"search: no policy pair can run ({'; '.join(f'{p}: {w}' for p, w in skipped)})")
     return PairPlan(tuple(rows), tuple(cols), tuple(skipped))
 
 
 def _test_rows(profile: Profile) -> list[dict]:
-    from hms.io import read_json
+    from hms.core.io import read_json
 
-    index = profile_dir(profile.name) / "dataset" / "index.json"
+    index = profile.paths.dataset_index
     if not index.exists():
         raise FileNotFoundError(f"{index} is missing: materialise dataset_split first "
                                 f"(hms run --profile {profile.name} --select '*dataset_split')")
@@ -107,15 +102,14 @@ def _test_rows(profile: Profile) -> list[dict]:
 def search_shards(profile: Profile, verify_models: bool = True) -> list[Shard]:
     """The stage's shards; with ``verify_models`` every checkpoint they use is first checked
     against its model's record (a damaged one is refused by name: rerun trained_models)."""
-    from hms.learning.stage import models_dir
-    from hms.shards import require_intact
+    from hms.core.shards import require_intact
 
     plan = plan_pairs(profile)
     rows = _test_rows(profile)
-    test_dir = profile_dir(profile.name) / "dataset" / "test"
+    test_dir = profile.paths.dataset / "test"
     ckpts = []
     for m in plan.models():
-        p = models_dir(profile) / f"{m}.pt"
+        p = profile.paths.models / f"{m}.pt"
         if not p.exists():
             raise FileNotFoundError(f"{p} is missing: materialise trained_models first "
                                     f"(hms run --profile {profile.name} --select trained_models)")
@@ -128,7 +122,7 @@ def search_shards(profile: Profile, verify_models: bool = True) -> list[Shard]:
     out = []
     for i in range(0, len(rows), k):
         files = tuple(test_dir / r["file"] for r in rows[i : i + k])
-        out.append(Shard("search", "test", i // k, search_dir(profile) / f"shard-{i // k:05d}.json",
+        out.append(Shard("search", "test", i // k, profile.paths.search / f"shard-{i // k:05d}.json",
                          files + tuple(ckpts) + (priors,), profile.digest("search", "detector", "render", "training"),
                          profile.source))
     return out
@@ -140,19 +134,18 @@ def search_shards(profile: Profile, verify_models: bool = True) -> list[Shard]:
 def _resources(profile_ref: str, models: tuple[str, ...], encoders: tuple[str, ...], stamp: tuple):
     """Text vectors, training priors and the models, once per worker process (``stamp``: the
     checkpoints' mtimes, so a retrained model is read again)."""
-    from hms.generation import _cached_profile
+    from hms.houses.workers import worker_profile
     from hms.learning.checkpoint import load_checkpoint
     from hms.learning.data import dataset_info
-    from hms.learning.stage import models_dir
     from hms.learning.text import cached_text_vectors
-    from hms.priors import load_priors
     from hms.search.policies import Resources
+    from hms.world.priors import load_priors
 
-    profile = _cached_profile(profile_ref)
-    root = profile_dir(profile.name)
+    profile = worker_profile(profile_ref)
+    root = profile.paths.root
     info = dataset_info(root / "dataset")
     text = {enc: cached_text_vectors(root / "features" / f"text_{enc}.npz", enc) for enc in encoders}
-    loaded = {m: load_checkpoint(models_dir(profile) / f"{m}.pt", expect_data=info).model for m in models}
+    loaded = {m: load_checkpoint(profile.paths.models / f"{m}.pt", expect_data=info).model for m in models}
     return Resources(text, load_priors(profile, "train"), loaded)
 
 
@@ -160,19 +153,18 @@ def _search_worker(shard: Shard) -> dict:
     import numpy as np
     import torch
 
-    from hms.generation import _cached_profile
-    from hms.io import atomic_write_text
-    from hms.scene_graph import House, dumps
-    from hms.io import read_json
+    from hms.core.io import atomic_write_text, read_json
+    from hms.houses.workers import worker_profile
     from hms.search.env import HouseData, SearchEnv
     from hms.search.policies import EpisodePolicies
     from hms.search.procedure import run_search
+    from hms.world.scene_graph import House, dumps
 
-    profile = _cached_profile(shard.profile_ref)
+    profile = worker_profile(shard.profile_ref)
     plan = plan_pairs(profile)
     cfg = profile.search
     models = tuple(plan.models())
-    stamp = tuple((m, (profile_dir(profile.name) / "models" / f"{m}.pt").stat().st_mtime_ns) for m in models)
+    stamp = tuple((m, (profile.paths.models / f"{m}.pt").stat().st_mtime_ns) for m in models)
     res = _resources(shard.profile_ref, models, tuple(plan.encoders(profile)), stamp)
     n_houses = sum(1 for p in shard.inputs if p.parent.name == "test" and p.suffix == ".json")
     threads = torch.get_num_threads()
@@ -183,7 +175,7 @@ def _search_worker(shard: Shard) -> dict:
     try:
         for path in shard.inputs[:n_houses]:
             house = House.from_dict(read_json(path))
-            data = HouseData(house, profile_dir(profile.name) / "dataset", profile.detector.min_visible,
+            data = HouseData(house, profile.paths.dataset, profile.detector.min_visible,
                              profile.detector.occluder_min_fraction)
             for ri, row in enumerate(plan.rows):
                 for ci, col in enumerate(plan.columns):
@@ -245,7 +237,7 @@ def _search_worker(shard: Shard) -> dict:
                     if example and first_view:
                         from hms.search.figures import example_figure
 
-                        out = search_dir(profile) / "figures" / f"example_{house.id}.png"
+                        out = profile.paths.search / "figures" / f"example_{house.id}.png"
                         example_figure(data, first_view, out)
                         figures.append(out)
             stats["houses"] += 1
@@ -263,7 +255,7 @@ def ensure_text_vectors(profile: Profile, encoders: list[str]) -> None:
     from hms.learning.data import SPLITS, load_split
     from hms.learning.text import build_text_vectors
 
-    root = profile_dir(profile.name)
+    root = profile.paths.root
     houses = None
     for enc in encoders:
         if houses is None:
@@ -287,9 +279,8 @@ def load_episodes(profile: Profile):
     """Every episode of the profile's evaluation as a pandas DataFrame (one row each)."""
     import pandas as pd
 
-    from hms.io import read_record
-
-    from hms.shards import require_intact
+    from hms.core.io import read_record
+    from hms.core.shards import require_intact
 
     rows = []
     for s in search_shards(profile, verify_models=False):

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from hms.io import atomic_write_bytes
+from hms.core.io import atomic_write_bytes
 
 
 def score_colour(score: float) -> tuple[int, int, int]:

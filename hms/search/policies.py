@@ -17,7 +17,7 @@ Container policies (Table II's rows):
 Object policies (Table II's columns):
 
 - ``oracle``: 1.0 for the next object of the target's stored minimal removal sequence
-  (:meth:`hms.observe.ShelfView.minimal_removals`), 0.0 for every other object: on the target's
+  (:meth:`hms.vision.observe.ShelfView.minimal_removals`), 0.0 for every other object: on the target's
   shelf it removes exactly that sequence; on another shelf its scores tell nothing (as the
   authors' oracle, which knows only what occludes the target).
 - ``random``: a fresh uniform draw per visible object and step.
@@ -39,16 +39,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from hms.learning.batch import collate, cosine
+from hms.core.names import OBJECT_POLICIES, OBJECT_POLICY_MODEL, THRESHOLDED_OBJECT_POLICIES
 from hms.learning.baselines import most_likely_tables
+from hms.learning.batch import collate, cosine
 from hms.learning.features import CONTAINER, ROOM, ObjectDetection, featurise_house
 from hms.learning.model import HMSModel
 from hms.learning.sampler import full_graph
 from hms.learning.text import TextVectors
-from hms.priors import Priors
 from hms.search.env import SearchEnv
-from hms.search.names import OBJECT_POLICIES, OBJECT_POLICY_MODEL, THRESHOLDED_OBJECT_POLICIES
-
+from hms.world.priors import Priors
 
 
 @dataclass

@@ -12,10 +12,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from hms.config import Profile
-from hms.search.evaluate import load_episodes, plan_pairs, run_evaluation, search_dir
-from hms.search.table2 import build_table2, tables_dir, write_table2
-from hms.shards import StageResult, write_record
+from hms.core.config import Profile
+from hms.core.shards import StageResult, write_record
+from hms.search.evaluate import load_episodes, plan_pairs, run_evaluation
+from hms.search.table2 import build_table2, write_table2
 
 
 @dataclass
@@ -37,7 +37,7 @@ def evaluate_search(profile: Profile, progress: Callable[[int, int, str], None] 
     result = run_evaluation(profile, progress)
     st = result.stats
     per_pair = {f"{r} x {c}": round(st.get(f"seconds/{r}/{c}", 0.0), 3) for r, c in plan.pairs}
-    examples = sorted((search_dir(profile) / "figures").glob("example_*.png"))
+    examples = sorted((profile.paths.search / "figures").glob("example_*.png"))
     return SearchSummary(result, int(st.get("episodes", 0)), int(st.get("found", 0)), int(st.get("bound_hit", 0)),
                          per_pair, list(plan.skipped), examples)
 
@@ -50,7 +50,7 @@ def build_profile_table2(profile: Profile):
     episodes = load_episodes(profile)
     df = build_table2(episodes, list(plan.rows), list(plan.columns), profile.search.seed, profile.search.bootstrap)
     paths = write_table2(profile, df)
-    paths["figure4"] = figure4(episodes, list(plan.rows), list(plan.columns), tables_dir(profile) / "figure4.png",
+    paths["figure4"] = figure4(episodes, list(plan.rows), list(plan.columns), profile.paths.tables / "figure4.png",
                                f"Found within x actions ({profile.name}, {episodes['house'].nunique()} test graphs)")
     write_record(paths["csv"], paths.values(), "", "tables/table2")  # tables/table2.files.json
     return df, paths

@@ -14,8 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hms.config import Profile
-from hms.paths import profile_dir
+from hms.core.config import Profile
 
 #: Table II's rows in the paper's results file (``assets/paper_results.yaml``), by our names
 PAPER_ROW = {"oracle": "oracle", "random": "random", "word_vector": "word_vector", "most_likely": "most_likely",
@@ -26,7 +25,7 @@ def paper_table2() -> dict[tuple[str, str], float]:
     """The paper's Table II as {(row, column): mean actions}."""
     import yaml
 
-    from hms.paths import assets_dir
+    from hms.core.paths import assets_dir
 
     t = yaml.safe_load((assets_dir() / "paper_results.yaml").read_text())["table2_actions"]
     return {(r, c): float(v) for r, vals in t["rows"].items() for c, v in zip(t["columns"], vals)}
@@ -102,14 +101,10 @@ def table2_latex(df, profile: str) -> str:
                                   "(rows: container policy, columns: object policy)", label="tab:table2")
 
 
-def tables_dir(profile: Profile) -> Path:
-    return profile_dir(profile.name) / "tables"
-
-
 def write_table2(profile: Profile, df) -> dict[str, Path]:
     """CSV (long form), Markdown and LaTeX under ``runs/<profile>/tables/``."""
-    from hms.io import write_table_files
+    from hms.core.io import write_table_files
 
-    return write_table_files(tables_dir(profile), "table2", df.to_csv(index=False),
+    return write_table_files(profile.paths.tables, "table2", df.to_csv(index=False),
                              f"# Table II ({profile.name})\n\n" + table2_markdown(df) + "\n",
                              table2_latex(df, profile.name))

@@ -2,8 +2,7 @@
 
 from dagster import MetadataValue
 
-from hms.generation import stage_dir
-from hms.shards import StageResult
+from hms.core.shards import StageResult
 
 
 def stage_metadata(profile, stage: str, result: StageResult) -> dict:
@@ -13,5 +12,5 @@ def stage_metadata(profile, stage: str, result: StageResult) -> dict:
         "shards_run": len(result.ran),
         "shards_reused": len(result.reused),
         "seconds": round(result.seconds, 2),
-        "path": MetadataValue.path(str(stage_dir(profile, stage, "train").parent)),
+        "path": MetadataValue.path(str(profile.paths.root / stage)),
     }

@@ -4,8 +4,8 @@ import base64
 
 from dagster import AssetExecutionContext, MaterializeResult, MetadataValue, asset
 
-from hms.generation import build_renders, build_split, load_dataset, stage_dir
-from hms.paths import profile_dir
+from hms.dataset.stage import build_split, load_dataset
+from hms.vision.stage import build_renders
 from pipeline.assets import stage_metadata
 from pipeline.progress import log_progress
 from pipeline.resources import HMSProfile
@@ -19,7 +19,7 @@ def _png_markdown(path, caption: str) -> MetadataValue:
 def _height_metadata(stats: dict, profile) -> dict:
     """The visible heights (px) of the objects as a table of bins, with median estimates; nothing
     when the shards' stats predate the histogram."""
-    from hms.dataset import HEIGHT_BIN_NAMES, HEIGHT_BINS, height_histogram, histogram_quantile
+    from hms.vision.layers import HEIGHT_BIN_NAMES, HEIGHT_BINS, height_histogram, histogram_quantile
 
     det, every = height_histogram(stats, "visible_height_px"), height_histogram(stats, "visible_height_px_all")
     if not det:
@@ -68,7 +68,7 @@ def renders(context: AssetExecutionContext, hms: HMSProfile) -> MaterializeResul
         "kb_per_shelf": round(s.get("bytes", 0) / shelves / 1024, 1),
     })
     meta.update(_height_metadata(s, profile))
-    previews = sorted((stage_dir(profile, "renders", "train")).glob("*/s*.png"))
+    previews = sorted((profile.paths.stage("renders", "train")).glob("*/s*.png"))
     if previews:
         meta["preview"] = _png_markdown(previews[0], f"{previews[0].parent.name}/{previews[0].stem}: detections boxed")
     return MaterializeResult(metadata=meta)
@@ -94,6 +94,6 @@ def dataset_split(context: AssetExecutionContext, hms: HMSProfile) -> Materializ
             {"min": min(cands, default=0), "mean": round(sum(cands) / max(1, len(cands)), 2), "max": max(cands, default=0)}
         ),
         "test_graphs_without_target": int(s.get("without_target", 0)),
-        "index": MetadataValue.path(str(profile_dir(profile.name) / "dataset" / "index.json")),
+        "index": MetadataValue.path(str(profile.paths.dataset_index)),
     })
     return MaterializeResult(metadata=meta)

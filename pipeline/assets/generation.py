@@ -3,7 +3,10 @@
 
 from dagster import AssetExecutionContext, MaterializeResult, MetadataValue, asset
 
-from hms.generation import FIDELITY, SPLITS, build_layouts, build_placements, load_houses
+from hms.houses.fidelity import FIDELITY
+from hms.houses.plan import SPLITS, load_houses
+from hms.layout.stage import build_layouts
+from hms.physics.stage import build_placements
 from pipeline.assets import stage_metadata
 from pipeline.progress import log_progress
 from pipeline.resources import HMSProfile
@@ -11,12 +14,12 @@ from pipeline.resources import HMSProfile
 
 def _fidelity(profile, stage: str, stats: dict) -> dict:
     """How the stage's houses follow the priors: presence and rooms per container, objects per
-    shelf against the paper's (hms.verify.prior_fidelity). From the counts its shards' workers
-    took of the houses they wrote (hms.generation.fidelity_counts, in ``stats``); the houses are
+    shelf against the paper's (hms.layout.checks.prior_fidelity). From the counts its shards' workers
+    took of the houses they wrote (hms.houses.fidelity.fidelity_counts, in ``stats``); the houses are
     read again only when some shard lacks them (written before they were counted)."""
-    from hms.generation import fidelity_of_stats
-    from hms.priors import load_priors
-    from hms.verify import PAPER_OBJECTS_PER_SHELF, container_rooms, fidelity_markdown, prior_fidelity_of
+    from hms.houses.fidelity import container_rooms, fidelity_of_stats
+    from hms.layout.checks import PAPER_OBJECTS_PER_SHELF, fidelity_markdown, prior_fidelity_of
+    from hms.world.priors import load_priors
 
     counts = fidelity_of_stats(profile, stats)
     if counts is None:

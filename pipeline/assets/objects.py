@@ -1,16 +1,14 @@
 """Stage ``objects``: the object library (model files, collision hulls, stable poses)."""
 
 
+import base64
+import io
 import time
 
 from dagster import AssetExecutionContext, MaterializeResult, MetadataValue, asset
-
-import base64
-import io
-
 from PIL import Image
 
-from hms.objects.build import build_library
+from hms.objects.stage import build_library
 from pipeline.resources import HMSProfile
 
 
@@ -26,7 +24,7 @@ def object_library(context: AssetExecutionContext, hms: HMSProfile) -> Materiali
             context.log.info(f"object_library: {done}/{total} models")
 
     lib = build_library(profile, progress=progress)
-    from hms.split import held_out_models
+    from hms.objects.held_out import held_out_models
 
     held_out_models(lib, profile)  # a split the library cannot give stops here, not at the last stage
     per_cat = {c: len(ms) for c, ms in sorted(lib.by_category().items())}

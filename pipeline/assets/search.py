@@ -1,8 +1,15 @@
 """Stage ``search``: every container x object policy pair searched on every test scene graph, then Table II."""
 
-from dagster import AssetCheckResult, AssetCheckSeverity, AssetExecutionContext, MaterializeResult, MetadataValue, asset, asset_check
+from dagster import (
+    AssetCheckResult,
+    AssetCheckSeverity,
+    AssetExecutionContext,
+    MaterializeResult,
+    MetadataValue,
+    asset,
+    asset_check,
+)
 
-from hms.search.evaluate import search_dir
 from hms.search.stage import build_profile_table2, evaluate_search
 from hms.search.table2 import table2_markdown
 from pipeline.assets.dataset import _png_markdown
@@ -32,7 +39,7 @@ def search_episodes(context: AssetExecutionContext, hms: HMSProfile) -> Material
         "bound_hits": s.bound_hits,
         "seconds_per_pair": MetadataValue.md("\n".join(rows)),
         "skipped_policies": MetadataValue.json({p: why for p, why in s.skipped}),
-        "path": MetadataValue.path(str(search_dir(profile))),
+        "path": MetadataValue.path(str(profile.paths.search)),
     }
     for k, ex in enumerate(s.examples[:4]):
         meta[f"figure5_example_{k}"] = _png_markdown(ex, f"Figure 5 example: {ex.stem.removeprefix('example_')}")
@@ -65,16 +72,13 @@ def table2(context: AssetExecutionContext, hms: HMSProfile) -> MaterializeResult
              "shards, episode logs, Figure 5 examples, the episode index) exists with the sha256 its shard's record lists; a missing or "
              "corrupt file is named, and a plain rerun regenerates exactly its shard.")
 def search_files_intact(hms: HMSProfile) -> AssetCheckResult:
+    from hms.core.shards import verify_record, verify_shards
     from hms.search.evaluate import search_shards
-    from hms.shards import verify_shards
-
-    from hms.episodes.index import index_path
-    from hms.shards import verify_record
 
     profile = hms.load()
     hint = f"rerun search_episodes (hms run --profile {profile.name} --select search_episodes)"
     problems, summary = verify_shards(search_shards(profile, verify_models=False), f"{hint} to regenerate its shard")
-    problems += [f"{p}: {hint} to rewrite it" for p in verify_record(index_path(profile))]
+    problems += [f"{p}: {hint} to rewrite it" for p in verify_record(profile.paths.episode_index)]
     return AssetCheckResult(passed=not problems, severity=AssetCheckSeverity.ERROR, metadata={
         "problems": len(problems),
         "first_problems": MetadataValue.md("\n".join(f"- {p}" for p in problems[:20]) or "none"),

@@ -2,7 +2,7 @@
 
 from dagster import AssetExecutionContext, MaterializeResult, MetadataValue, asset
 
-from hms.paper_tables import regenerate_tables
+from hms.tables.stage import regenerate_tables
 from pipeline.resources import HMSProfile
 
 

@@ -6,7 +6,6 @@ from hms.learning.stage import (
     build_table1,
     load_records,
     mlflow_uri,
-    models_dir,
     table_markdown,
     text_report,
     train_profile_models,
@@ -43,7 +42,7 @@ def trained_models(context: AssetExecutionContext, hms: HMSProfile) -> Materiali
         "runs": MetadataValue.md("\n".join(rows)),
         "text_vectors": MetadataValue.json(text),
         **{f"oov_words_{enc}": r["oov_words"] for enc, r in text.items()},
-        "path": MetadataValue.path(str(models_dir(profile))),
+        "path": MetadataValue.path(str(profile.paths.models)),
         "mlflow": mlflow_uri(profile),
     })
 

@@ -1,0 +1,2 @@
+"""The train/test split: targets per test house (``targets``), one scene graph per file, the index.
+"""

@@ -1,0 +1,2 @@
+"""Storage layouts: houses sampled from the priors (``sampling``), the stage and its checks.
+"""

@@ -1,0 +1,2 @@
+"""The world the stages share: storage priors, container variants, the scene graph types.
+"""
