@@ -82,7 +82,7 @@ def _chained_shards(profile: Profile, stage: str, upstream: str, upstream_asset:
     return out
 
 
-# --- physics settling ----------------------------------------------------------------------
+# --- placements (physics settling) -----------------------------------------------------------
 
 def placement_shards(profile: Profile) -> list[Shard]:
     # the physics stage renders test shelves to plant hidden targets: render settings count too
@@ -97,6 +97,8 @@ def load_houses(profile: Profile, stage: str, split: str) -> list[House]:
         out.extend(read_houses(shard_path(profile, stage, split, i))[1])
     return out
 
+
+# --- renders -------------------------------------------------------------------------------
 
 #: the renders stage's own files in renders/<split>/: a folder per house, a layer file and a
 #: preview per shelf (what prune_stale may remove when no shard lists them)

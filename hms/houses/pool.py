@@ -10,11 +10,8 @@ from __future__ import annotations
 from hms.core.config import Profile
 from hms.objects.library import ObjectLibrary
 
-# --- the per-shelf checks, shared out over processes ------------------------------------------
-
 #: chunks per process, so that processes finish together
 CHUNKS_PER_WORKER = 4
-
 
 _POOL_SHARED: dict = {}
 

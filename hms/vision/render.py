@@ -403,7 +403,7 @@ class ShelfRenderer:
 __all__ = ["Camera", "ObjectLayer", "ShelfLayers", "ShelfRenderer", "bay_parts", "linear_depth", "shelf_camera"]
 
 
-# --- renders -------------------------------------------------------------------------------
+# --- one renderer per process -------------------------------------------------------------
 
 _RENDERER = None
 
