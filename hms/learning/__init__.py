@@ -17,5 +17,6 @@ Dagster-free, like the rest of :mod:`hms`. The calls an integrator needs:
 
 Modules, one concern each: ``config`` (model and training configs, presets, validation),
 ``data`` (the dataset directory), ``text``, ``backbones``, ``features``, ``sampler``, ``batch``
-(index tensors), ``model``, ``train``, ``evaluate``, ``checkpoint``, ``tracking`` (MLflow).
+(index tensors), ``model``, ``train``, ``evaluate``, ``checkpoint``, ``tracking`` (MLflow), ``baselines``,
+``ceilings`` (what the inputs allow: Table I's ceiling rows, the description classifier).
 """

@@ -50,6 +50,8 @@ class _House:
     """What the baselines read of one house beside its features."""
 
     def __init__(self, house: House) -> None:
+        self.house = house
+        self.inferred: dict[str, str] = {}  # target -> the category a classifier read (category_of)
         self.objects = {o.id: o for o in house.objects()}
         self.place: dict[str, tuple[str, str | None, str | None, str | None]] = {}  # key -> room, label, prior, slot
         for r in house.rooms:
@@ -89,9 +91,8 @@ PlaceScore = Callable[[GraphFeatures, _House, int, str], float]
 ObjectScore = Callable[[GraphFeatures, _House, np.ndarray, int, str], float]
 
 
-def _scores(graphs: list[GraphFeatures], houses: list[House], samples: list[GraphSample],
+def _scores(info: list[_House], graphs: list[GraphFeatures], samples: list[GraphSample],
             place: PlaceScore | None, obj: ObjectScore | None) -> list[SampleScores]:
-    info = [_House(h) for h in houses]
     out = []
     for s in samples:
         g, hi = graphs[s.graph], info[s.graph]
@@ -105,17 +106,25 @@ def _scores(graphs: list[GraphFeatures], houses: list[House], samples: list[Grap
 
 
 def baseline_scores(name: str, graphs: list[GraphFeatures], houses: list[House], samples: list[GraphSample],
-                    train_priors: Priors) -> tuple[list[SampleScores], tuple[bool, bool]]:
+                    train_priors: Priors, category_of: Callable[[House, str], str] | None = None
+                    ) -> tuple[list[SampleScores], tuple[bool, bool]]:
     """Scores of baseline ``name`` for ``samples``, and which columns (container, object) it has.
 
-    ``graphs[i]`` must be the features of ``houses[i]`` (the order the sampler indexes)."""
+    ``graphs[i]`` must be the features of ``houses[i]`` (the order the sampler indexes).
+    ``category_of(house, target)``: the target's category the ``most_likely`` baselines are given
+    (default: the true one, as the authors' code; :func:`hms.learning.ceilings.inferred_category`:
+    the one a text classifier reads in the description)."""
     if name not in BASELINES:
         raise ValueError(f"unknown baseline {name!r} (have {', '.join(BASELINES)})")
     room_p, label_p = most_likely_tables(train_priors)
     slots = _slots_listing(train_priors)
 
     def category(h: _House, target: str) -> str:
-        return h.objects[target].category
+        if category_of is None:
+            return h.objects[target].category
+        if target not in h.inferred:
+            h.inferred[target] = category_of(h.house, target)
+        return h.inferred[target]
 
     def wv_place(g, h, i, t):
         return _cosine(g.place_text[i], g.targets[t].text)
@@ -161,7 +170,7 @@ def baseline_scores(name: str, graphs: list[GraphFeatures], houses: list[House],
         "most_likely_by_type": (ml_type_place, None),
     }
     place, obj = table[name]
-    return _scores(graphs, houses, samples, place, obj), (place is not None, obj is not None)
+    return _scores([_House(h) for h in houses], graphs, samples, place, obj), (place is not None, obj is not None)
 
 
 BASELINES = ("word_vector_similarity", "nearest", "largest", "most_likely", "most_likely_by_type")

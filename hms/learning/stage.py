@@ -329,8 +329,8 @@ def build_table1(profile: Profile, records: list[ModelRecord]):
                      "paper_container": p.get("container"), "object": pct(o), "object_ci95": ci(o),
                      "paper_object": p.get("object"), "what": what})
 
-    def baseline(name):
-        scores, (has_c, has_o) = baseline_scores(name, graphs, test, samples, priors)
+    def baseline(name, category_of=None):
+        scores, (has_c, has_o) = baseline_scores(name, graphs, test, samples, priors, category_of)
         t = table1_accuracy(samples, scores, 0.5, tc.eval_seed, tc.bootstrap)
         return (t.container.to_dict() if has_c and t.container else None,
                 t.object.to_dict() if has_o and t.object else None)
@@ -346,7 +346,48 @@ def build_table1(profile: Profile, records: list[ModelRecord]):
     for r in records:
         if r.name not in {x for x, _, _ in PAPER_ROWS} and r.table1:
             add(r.name, "model (extra)", (r.table1["container"], r.table1["object"]), None, _describe(r.model))
+    for row, accs, what in _ceiling_rows(profile, train, test, text, graphs, samples, baseline):
+        add(row, "ceiling" if row.startswith("ceiling") else "baseline (fair)", accs, None, what)
     return pd.DataFrame(rows)
+
+
+def _ceiling_rows(profile: Profile, train, test, glove, graphs, samples, baseline):
+    """Table I's rows beyond the paper that bound what the inputs allow (``hms.learning.ceilings``):
+    the place ceiling with the target's category given, and per text encoder of the profile's
+    models the same with the category a classifier reads in the description, and ``most_likely``
+    given that inferred category (the fair version of the authors' baseline)."""
+    from hms.learning.ceilings import (
+        DescriptionClassifier,
+        PlaceCeiling,
+        description_accuracy,
+        held_out_targets,
+        inferred_category,
+        true_category,
+    )
+    from hms.learning.evaluate import table1_accuracy
+    from hms.learning.features import featurise_split
+    from hms.learning.text import build_text_vectors
+
+    tc = _train_config(profile)
+    ceiling = PlaceCeiling(featurise_split(train, glove, None, with_crops=False), train, tc.eval_seed)
+
+    def ceiling_row(category_of):
+        t = table1_accuracy(samples, ceiling.scores(graphs, test, samples, category_of), 0.5, tc.eval_seed, tc.bootstrap)
+        return t.container.to_dict() if t.container else None, None
+
+    rows = [("ceiling_given_category", ceiling_row(true_category),
+             "the best any scorer of a place's room, container label and volume can do, category given")]
+    targets = held_out_targets(test)
+    for enc in sorted({s.text_encoder for s in profile.training.models.values()} | {"glove"}):
+        text = glove if enc == "glove" else build_text_vectors(train + test, enc, profile.paths.features / f"text_{enc}.npz")
+        classifier = DescriptionClassifier.fit(train, text)
+        acc = description_accuracy(classifier, targets, text)
+        read = (f"category read from the description by a {enc} nearest-centroid classifier (top-1 "
+                f"{100 * acc['top1']:.0f}%, top-3 {100 * acc['top3']:.0f}% of {acc['descriptions']} held-out targets)")
+        inferred = inferred_category(classifier, text)
+        rows.append((f"most_likely_inferred_{enc}", baseline("most_likely", inferred), f"most_likely, {read}"))
+        rows.append((f"ceiling_inferred_{enc}", ceiling_row(inferred), f"the ceiling, {read}"))
+    return rows
 
 
 def _describe(model: dict) -> str:

@@ -1,0 +1,168 @@
+"""Information ceilings for Table I's container column, and the category a description implies.
+
+A row of Table I scores sampled place nodes (a room, a container or a shelf, each paired with a
+negative sibling: :mod:`hms.learning.sampler`) as "on the target's path" or not. Whatever a
+scorer learns, it can only be as right as its inputs allow. This module measures that limit
+for the inputs HMS has of a place, without the images and the objects on shelves:
+
+- a place's **description**: its level, its room's label, and for a container or a shelf the
+  container's label and its volume (in one of ``VOLUME_BINS`` bins: quantiles of the training
+  containers' volumes), with the target's category;
+- the **ceiling** for those inputs is the Bayes classifier: for a description, the share of the
+  training graphs' sampled nodes with that description that lay on the target's path
+  (``CEILING_DRAWS`` sampler draws per training graph, the sampler of training and of Table I).
+  It scores a test node by that share, thresholded at 0.5 like every row; a description never
+  seen in training scores 0.5, i.e. "no".
+
+With the category **given**, the ceiling is the data's own ambiguity: what no reader of the
+description could remove. With the category **inferred** from the description by a text
+classifier trained on the training models' descriptions (:class:`DescriptionClassifier`: the
+category whose mean description vector is nearest in cosine), the difference is what reading
+the description costs. ``most_likely`` given the inferred category is the fair version of the
+authors' baseline, which is handed the true category.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass
+
+import numpy as np
+
+from hms.learning.evaluate import SampleScores
+from hms.learning.features import CONTAINER, ROOM, SHELF, GraphFeatures, place_rows
+from hms.learning.sampler import GraphSample, Sampler
+from hms.learning.text import TextVectors
+from hms.world.scene_graph import House
+
+#: volume bins of the ceiling's place description (quantiles of the training containers' volumes)
+VOLUME_BINS = 4
+#: sampler draws per training graph from which the ceiling's frequencies are estimated
+CEILING_DRAWS = 50
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return np.divide(v, n, out=np.zeros_like(v), where=n > 0)
+
+
+@dataclass(frozen=True)
+class DescriptionClassifier:
+    """Description -> category: the category whose mean (unit) description vector over the
+    training models is nearest in cosine. Each distinct description counts once, however many
+    houses hold its model."""
+
+    encoder: str
+    categories: tuple[str, ...]
+    centroids: np.ndarray  # (C, dim) unit vectors, in ``categories``' order
+
+    @classmethod
+    def fit(cls, houses: list[House], text: TextVectors) -> "DescriptionClassifier":
+        by_category: dict[str, dict[str, np.ndarray]] = defaultdict(dict)
+        for h in houses:
+            for o in h.objects():
+                by_category[o.category][o.description] = text[o.description]
+        categories = tuple(sorted(by_category))
+        centroids = np.stack([_unit(np.stack([by_category[c][d] for d in sorted(by_category[c])]).astype(np.float64))
+                              .mean(axis=0) for c in categories])
+        return cls(text.encoder, categories, _unit(centroids))
+
+    def ranked(self, vector: np.ndarray) -> list[str]:
+        """The categories, most likely first (ties: alphabetical)."""
+        sims = self.centroids @ _unit(np.asarray(vector, dtype=np.float64))
+        return [self.categories[i] for i in np.lexsort((np.arange(len(sims)), -sims))]
+
+    def predict(self, vector: np.ndarray) -> str:
+        return self.ranked(vector)[0]
+
+
+def held_out_targets(houses: list[House]) -> list[tuple[str, str]]:
+    """(description, category) of every distinct test target: held-out models by construction."""
+    out = {}
+    for h in houses:
+        if h.target is not None:
+            o = next(o for o in h.objects() if o.id == h.target)
+            out[o.description] = o.category
+    return sorted(out.items())
+
+
+def description_accuracy(classifier: DescriptionClassifier, targets: list[tuple[str, str]],
+                         text: TextVectors) -> dict:
+    """Top-1 and top-3 accuracy of ``classifier`` on ``targets`` ((description, category) pairs)."""
+    ranks = [classifier.ranked(text[d]).index(c) if c in classifier.categories else len(classifier.categories)
+             for d, c in targets]
+    n = max(1, len(ranks))
+    return {"encoder": classifier.encoder, "descriptions": len(ranks),
+            "top1": round(sum(r < 1 for r in ranks) / n, 4), "top3": round(sum(r < 3 for r in ranks) / n, 4)}
+
+
+class PlaceDescriber:
+    """A place node's description (see the module docstring), volume bins fitted on training houses."""
+
+    def __init__(self, train_houses: list[House]) -> None:
+        volumes = [float(np.prod(c.size)) for h in train_houses for r in h.rooms for c in r.containers]
+        qs = np.linspace(0, 1, VOLUME_BINS + 1)[1:-1]
+        self.edges = np.quantile(volumes, qs) if volumes else np.zeros(0)
+
+    def describe(self, house: House) -> dict[str, tuple]:
+        """place key -> (level, room label, container label, volume bin) of every place of ``house``."""
+        rows, _ = place_rows(house)
+        out = {}
+        for key, level, parent, label, volume in rows:
+            if level == ROOM:
+                out[key] = (ROOM, label, None, None)
+            elif level == CONTAINER:
+                out[key] = (CONTAINER, rows[parent][3], label, int(np.searchsorted(self.edges, volume, side="right")))
+            else:
+                _, room, container, vbin = out[rows[parent][0]]
+                out[key] = (SHELF, room, container, vbin)
+        return out
+
+
+def _category(house: House, target: str) -> str:
+    return next(o.category for o in house.objects() if o.id == target)
+
+
+class PlaceCeiling:
+    """The Bayes classifier of place descriptions and the target's category, from training frequencies."""
+
+    def __init__(self, train_graphs: list[GraphFeatures], train_houses: list[House], seed: int,
+                 draws: int = CEILING_DRAWS) -> None:
+        self.describer = PlaceDescriber(train_houses)
+        self.counts: dict[tuple, list[int]] = defaultdict(lambda: [0, 0])  # key -> [on the path, all]
+        described = [self.describer.describe(h) for h in train_houses]
+        for s in Sampler(train_graphs, "train", seed).evaluation(draws):
+            g, places = train_graphs[s.graph], described[s.graph]
+            category = _category(train_houses[s.graph], s.target)
+            for i, label in zip(s.places, s.place_labels):
+                c = self.counts[(places[g.place_keys[int(i)]], category)]
+                c[0] += int(label > 0.5)
+                c[1] += 1
+
+    def score(self, description: tuple, category: str) -> float:
+        on_path, n = self.counts.get((description, category), (0, 0))
+        return on_path / n if n else 0.5
+
+    def scores(self, graphs: list[GraphFeatures], houses: list[House], samples: list[GraphSample],
+               category_of) -> list[SampleScores]:
+        """Scores of ``samples``' place nodes; ``category_of(house, target)``: the category the
+        ceiling is given (the true one, or the one a classifier reads in the description)."""
+        described = [self.describer.describe(h) for h in houses]
+        out = []
+        for s in samples:
+            g, places, cat = graphs[s.graph], described[s.graph], category_of(houses[s.graph], s.target)
+            p = np.array([self.score(places[g.place_keys[int(i)]], cat) for i in s.places], dtype=np.float64)
+            out.append(SampleScores(p, np.full(len(s.objects), np.nan)))
+        return out
+
+
+def true_category(house: House, target: str) -> str:
+    return _category(house, target)
+
+
+def inferred_category(classifier: DescriptionClassifier, text: TextVectors):
+    """``category_of`` reading the target's description with ``classifier``."""
+    def category_of(house: House, target: str) -> str:
+        o = next(o for o in house.objects() if o.id == target)
+        return classifier.predict(text[o.description])
+    return category_of

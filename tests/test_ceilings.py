@@ -1,0 +1,135 @@
+"""Table I's ceiling rows and the fair baseline (``hms.learning.ceilings``): the description
+classifier, the Bayes classifier of place descriptions, and their rows in the ci table."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hms.learning.ceilings import DescriptionClassifier, PlaceCeiling, description_accuracy
+from hms.learning.text import TextVectors
+
+
+def _text(vectors: dict[str, list[float]]) -> TextVectors:
+    return TextVectors("toy", 2, {k: np.asarray(v, dtype=np.float32) for k, v in vectors.items()})
+
+
+class _Obj:
+    def __init__(self, description, category):
+        self.description, self.category = description, category
+
+
+class _House:
+    def __init__(self, *objs):
+        self._objs = [_Obj(d, c) for d, c in objs]
+
+    def objects(self):
+        return iter(self._objs)
+
+
+def test_the_description_classifier_takes_the_nearest_category_centroid():
+    # "cups" descriptions point along x, "bowls" along y; a description counts once per category
+    text = _text({"red cup": [1, 0.1], "tall cup": [1, -0.1], "deep bowl": [0.1, 1], "wide bowl": [0.3, 1],
+                  "mug": [0.9, 0.3], "dish": [0.2, 0.8]})
+    houses = [_House(("red cup", "cups"), ("deep bowl", "bowls")), _House(("tall cup", "cups"), ("red cup", "cups"),
+                                                                          ("wide bowl", "bowls"))]
+    clf = DescriptionClassifier.fit(houses, text)
+    assert clf.categories == ("bowls", "cups")
+    assert clf.predict(text["mug"]) == "cups" and clf.predict(text["dish"]) == "bowls"
+    assert clf.ranked(text["mug"]) == ["cups", "bowls"]
+    acc = description_accuracy(clf, [("mug", "cups"), ("dish", "cups")], text)
+    assert acc == {"encoder": "toy", "descriptions": 2, "top1": 0.5, "top3": 1.0}
+
+
+def _ci_splits(ci_profile):
+    from hms.dataset.stage import load_dataset
+    from hms.learning.features import featurise_split
+    from hms.learning.text import build_text_vectors
+
+    train, test = load_dataset(ci_profile, "train"), load_dataset(ci_profile, "test")
+    text = build_text_vectors(train + test, "glove", ci_profile.paths.features / "text_glove.npz")
+    return train, featurise_split(train, text, None, with_crops=False), text
+
+
+def test_the_ceiling_is_the_best_classifier_of_its_inputs_on_the_samples_it_counted(ci_run, ci_profile):
+    """On the training samples it was estimated from, the Bayes classifier of (place description,
+    category) is right at least as often as any other function of the same inputs: here
+    ``most_likely`` (room and label given the category), its majority flipped for one
+    description, and every description answered by a coin."""
+    from hms.learning.baselines import baseline_scores
+    from hms.learning.ceilings import true_category
+    from hms.learning.evaluate import table1_accuracy
+    from hms.learning.sampler import Sampler
+    from hms.world.priors import load_priors
+
+    train, graphs, _ = _ci_splits(ci_profile)
+    ceiling = PlaceCeiling(graphs, train, seed=3, draws=20)
+    samples = Sampler(graphs, "train", 3).evaluation(20)  # the very draws it counted
+
+    def accuracy(scores):
+        return table1_accuracy(samples, scores, 0.5, 0, 10).container.value
+
+    best = accuracy(ceiling.scores(graphs, train, samples, true_category))
+    ml, _ = baseline_scores("most_likely", graphs, train, samples, load_priors(ci_profile, "train"))
+    assert best >= accuracy(ml)
+    # flip the answer for the most common description: strictly worse unless it was a tie
+    key, (on_path, n) = max(ceiling.counts.items(), key=lambda kv: kv[1][1])
+    assert 2 * on_path != n
+    ceiling.counts[key] = [n - on_path, n]
+    assert accuracy(ceiling.scores(graphs, train, samples, true_category)) < best
+    rng = np.random.default_rng(0)
+    ceiling.counts = {k: [int(rng.integers(0, 2)) * n, n] for k, (_, n) in ceiling.counts.items()}
+    assert accuracy(ceiling.scores(graphs, train, samples, true_category)) <= best
+
+
+def test_an_unseen_description_scores_no(ci_run, ci_profile):
+    train, graphs, _ = _ci_splits(ci_profile)
+    ceiling = PlaceCeiling(graphs, train, seed=0, draws=2)
+    assert ceiling.score(("room", "attic", None, None), "unicorns") == 0.5  # thresholded: not on the path
+
+
+def test_table1_has_the_ceiling_rows_and_the_fair_baseline(ci_run, ci_profile):
+    df = pd.read_csv(ci_profile.paths.tables / "table1.csv").set_index("row")
+    encoders = sorted({s.text_encoder for s in ci_profile.training.models.values()} | {"glove"})
+    expected = ["ceiling_given_category"] + [f"{k}_{e}" for e in encoders for k in ("most_likely_inferred", "ceiling_inferred")]
+    assert expected == [r for r in df.index if r.startswith(("ceiling", "most_likely_inferred"))]
+    for row in expected:
+        r = df.loc[row]
+        lo, hi = (float(x) for x in r.container_ci95.split("-"))
+        assert 0 <= lo <= r.container <= hi <= 100 and np.isnan(r.object)
+    assert df.loc["ceiling_given_category"].kind == "ceiling"
+    assert df.loc["most_likely_inferred_glove"].kind == "baseline (fair)"
+    assert "held-out targets" in df.loc["ceiling_inferred_glove"].what
+
+
+@pytest.mark.parametrize("inferred_right", [True, False])
+def test_most_likely_reads_the_category_it_is_given(ci_run, ci_profile, inferred_right):
+    """``most_likely`` with ``category_of`` returning the true category scores as the authors'
+    row; with a wrong category, the target's room scores what that category's room scores."""
+    from hms.dataset.stage import load_dataset
+    from hms.learning.baselines import baseline_scores, most_likely_tables
+    from hms.learning.ceilings import true_category
+    from hms.learning.evaluate import evaluation_samples
+    from hms.learning.features import ROOM, featurise_split
+    from hms.learning.text import build_text_vectors
+    from hms.world.priors import load_priors
+
+    test = load_dataset(ci_profile, "test")
+    text = build_text_vectors(test, "glove", None)
+    graphs = featurise_split(test, text, None, with_crops=False)
+    samples = evaluation_samples(graphs, 0, 2)
+    priors = load_priors(ci_profile, "train")
+    given, _ = baseline_scores("most_likely", graphs, test, samples, priors)
+    if inferred_right:
+        read, _ = baseline_scores("most_likely", graphs, test, samples, priors, true_category)
+        assert all(np.array_equal(a.places, b.places) for a, b in zip(given, read))
+        return
+    wrong = sorted(priors.categories())[0]
+    read, _ = baseline_scores("most_likely", graphs, test, samples, priors, lambda h, t: wrong)
+    rooms, _ = most_likely_tables(priors)
+    s, sc = samples[0], read[0]
+    g = graphs[s.graph]
+    room = next(i for k, i in enumerate(s.places) if g.place_level[i] == ROOM)
+    label = test[s.graph].rooms[[r.id for r in test[s.graph].rooms].index(g.place_keys[room])].label
+    assert sc.places[list(s.places).index(room)] == pytest.approx(rooms[wrong].get(label, 0.0))
