@@ -129,7 +129,10 @@ def _text(data: HouseData):
 
 
 def resources(data: HouseData, models: dict | None = None) -> Resources:
-    return Resources(_text(data), _priors(), dict(models or {}))
+    from hms.learning.ceilings import DescriptionClassifier
+
+    text = _text(data)
+    return Resources(text, _priors(), dict(models or {}), DescriptionClassifier.fit([data.house], text["glove"]))
 
 
 class Scripted(EpisodePolicies):
@@ -267,6 +270,34 @@ def test_counts_sum_to_the_actions(house, row, column):
     assert sum(c.values()) == r.n_actions == env.n_actions
     assert c == {k: sum(1 for a in r.actions if a.kind == k) for k in c}
     assert [a.step for a in r.actions] == list(range(1, r.n_actions + 1))
+
+
+def test_most_likely_inferred_scores_the_category_its_classifier_reads(house):
+    """Given a classifier that reads the true category, ``most_likely_inferred`` scores every node
+    as ``most_likely``; given one that reads another category, as ``most_likely`` of that one."""
+    from hms.learning.ceilings import DescriptionClassifier
+
+    env = SearchEnv(house)
+    res = resources(house)
+    true = house.target.category
+    given = EpisodePolicies("most_likely", "oracle", env, res, np.random.default_rng(0))._fixed
+    assert res.classifier.predict(res.text["glove"][house.target.description]) == true
+    assert EpisodePolicies("most_likely_inferred", "oracle", env, res, np.random.default_rng(0))._fixed == given
+    from hms.learning.baselines import most_likely_tables
+
+    rooms, labels = most_likely_tables(_priors())
+    other = next(c for c in sorted(rooms) if (rooms[c], labels[c]) != (rooms[true], labels[true]))
+    res.classifier = DescriptionClassifier("glove", (other,), np.ones((1, 50)) / np.sqrt(50))
+    wrong = EpisodePolicies("most_likely_inferred", "oracle", env, res, np.random.default_rng(0))._fixed
+    house.target.category, saved = other, true
+    try:
+        assert wrong == EpisodePolicies("most_likely", "oracle", env, resources(house), np.random.default_rng(0))._fixed
+    finally:
+        house.target.category = saved
+    assert wrong != given
+    res.classifier = None
+    with pytest.raises(ValueError, match="needs the description classifier"):
+        EpisodePolicies("most_likely_inferred", "oracle", env, res, np.random.default_rng(0))
 
 
 # --- invalid actions --------------------------------------------------------------------------------

@@ -4,12 +4,15 @@
 CONTAINER_POLICIES = ("oracle", "random", "word_vector", "most_likely", "hms")
 #: Table II's columns in the paper's order
 OBJECT_POLICIES = ("oracle", "random", "nearest", "largest", "context_vector", "hms")
-#: rows beyond the paper's: a non-learned semantic row, and model rows (run where the profile
+#: rows beyond the paper's: ``most_likely`` given the category a GloVe classifier reads in the
+#: description instead of the true one (the fair version, :mod:`hms.learning.ceilings`), a
+#: non-learned semantic row, and model rows (run where the profile
 #: trained that model; any other model name of ``training.models`` may be listed too)
-EXTRA_CONTAINER_POLICIES = ("sentence_similarity", "hms_minilm", "hms_frozen_efficientnet")
+EXTRA_CONTAINER_POLICIES = ("most_likely_inferred", "sentence_similarity", "hms_minilm", "hms_frozen_efficientnet")
 #: the model each learned object column uses (``hms``: the row's model in a model row)
 OBJECT_POLICY_MODEL = {"context_vector": "hms_context_vector", "hms": "hms"}
 #: object policies that leave a shelf when their best score is below the level's threshold
 THRESHOLDED_OBJECT_POLICIES = ("context_vector", "hms")
 #: container policies that need no trained model
-FIXED_CONTAINER_POLICIES = ("oracle", "random", "word_vector", "most_likely", "sentence_similarity")
+FIXED_CONTAINER_POLICIES = ("oracle", "random", "word_vector", "most_likely", "most_likely_inferred",
+                            "sentence_similarity")

@@ -36,7 +36,7 @@ SEARCH_FILES = ("figures/example_*.png", "episodes/*/*.mcap", "episodes/*/*.rrd"
 #: pairs whose episodes are always logged, whatever ``search.log_pairs`` says
 ALWAYS_LOGGED = ("hms x hms", "oracle x oracle")
 #: encoder of each non-model container policy that reads text vectors
-POLICY_TEXT = {"word_vector": "glove", "sentence_similarity": "minilm"}
+POLICY_TEXT = {"word_vector": "glove", "most_likely_inferred": "glove", "sentence_similarity": "minilm"}
 
 
 @dataclass(frozen=True)
@@ -119,11 +119,19 @@ def search_shards(profile: Profile, verify_models: bool = True) -> list[Shard]:
         ckpts.append(p)
     k = profile.search.houses_per_shard
     priors = assets_dir() / profile.generation.priors_train
+    # most_likely_inferred reads the training houses' descriptions: the train split's shards carry
+    # their upstream's digests, so they change whenever those houses or the library do
+    train_descriptions = ()
+    if "most_likely_inferred" in plan.rows:
+        from hms.houses.plan import shard_path, shard_ranges
+
+        train_descriptions = tuple(shard_path(profile, "dataset", "train", i)
+                                   for i, _ in enumerate(shard_ranges(profile, "train")))
     out = []
     for i in range(0, len(rows), k):
         files = tuple(test_dir / r["file"] for r in rows[i : i + k])
         out.append(Shard("search", "test", i // k, profile.paths.search / f"shard-{i // k:05d}.json",
-                         files + tuple(ckpts) + (priors,), profile.digest("search", "detector", "render", "training"),
+                         files + tuple(ckpts) + (priors,) + train_descriptions, profile.digest("search", "detector", "render", "training"),
                          profile.source))
     return out
 
@@ -146,7 +154,14 @@ def _resources(profile_ref: str, models: tuple[str, ...], encoders: tuple[str, .
     info = dataset_info(root / "dataset")
     text = {enc: cached_text_vectors(root / "features" / f"text_{enc}.npz", enc) for enc in encoders}
     loaded = {m: load_checkpoint(profile.paths.models / f"{m}.pt", expect_data=info).model for m in models}
-    return Resources(text, load_priors(profile, "train"), loaded)
+    classifier = None
+    if "most_likely_inferred" in plan_pairs(profile).rows:
+        from hms.dataset.stage import load_dataset
+        from hms.learning.ceilings import DescriptionClassifier
+
+        enc = POLICY_TEXT["most_likely_inferred"]
+        classifier = DescriptionClassifier.fit(load_dataset(profile, "train"), text[enc])
+    return Resources(text, load_priors(profile, "train"), loaded, classifier)
 
 
 def _search_worker(shard: Shard) -> dict:

@@ -8,7 +8,11 @@ Container policies (Table II's rows):
 - ``word_vector``: the cosine of the node's label vector (GloVe) and the target description's,
   as the authors' ``WordVecModel`` (shelves are all "shelf").
 - ``most_likely``: the training priors' P(room | category) and P(container label | category)
-  (:func:`hms.learning.baselines.most_likely_tables`); every shelf 1.0.
+  (:func:`hms.learning.baselines.most_likely_tables`); every shelf 1.0. The target's true
+  category, as the authors' code hands it.
+- ``most_likely_inferred``: the same tables for the category a GloVe nearest-centroid
+  classifier of the training models' descriptions reads in the target's description
+  (:class:`hms.learning.ceilings.DescriptionClassifier`): what the agent could know.
 - ``hms`` or any trained model's name: the model's sigmoid scores on the graph observed so far
   (rooms, containers, shelves and the detections of the shelves looked at).
 - beyond the paper, ``sentence_similarity``: the cosine of the all-MiniLM-L6-v2 vectors of the
@@ -42,6 +46,7 @@ import torch
 from hms.core.names import OBJECT_POLICIES, OBJECT_POLICY_MODEL, THRESHOLDED_OBJECT_POLICIES
 from hms.learning.baselines import most_likely_tables
 from hms.learning.batch import collate, cosine
+from hms.learning.ceilings import DescriptionClassifier
 from hms.learning.features import CONTAINER, ROOM, ObjectDetection, featurise_house
 from hms.learning.model import HMSModel
 from hms.learning.sampler import full_graph
@@ -58,6 +63,8 @@ class Resources:
     text: dict[str, TextVectors]
     priors: Priors
     models: dict[str, HMSModel] = field(default_factory=dict)
+    #: description -> category, fitted on the training models' descriptions (``most_likely_inferred``)
+    classifier: DescriptionClassifier | None = None
     _tables: tuple | None = None
 
     def most_likely(self):
@@ -128,9 +135,15 @@ class EpisodePolicies:
             tv = res.text["glove" if row == "word_vector" else "minilm"]
             sims = cosine(tv.stack(d.label[k] for k in d.keys), tv[target.description])
             self._fixed = dict(zip(d.keys, sims.astype(float).tolist()))
-        elif row == "most_likely":
+        elif row in ("most_likely", "most_likely_inferred"):
             room_p, label_p = res.most_likely()
-            cat = target.category
+            if row == "most_likely":
+                cat = target.category  # the authors' baseline is handed the true category
+            elif res.classifier is None:
+                raise ValueError("container policy 'most_likely_inferred' needs the description classifier "
+                                 "(Resources.classifier)")
+            else:
+                cat = res.classifier.predict(res.text[res.classifier.encoder][target.description])
             for k in d.keys:
                 lvl = d.level[k]
                 room = d.label[k.split("/")[0]]
