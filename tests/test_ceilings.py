@@ -92,7 +92,8 @@ def test_an_unseen_description_scores_no(ci_run, ci_profile):
 def test_table1_has_the_ceiling_rows_and_the_fair_baseline(ci_run, ci_profile):
     df = pd.read_csv(ci_profile.paths.tables / "table1.csv").set_index("row")
     encoders = sorted({s.text_encoder for s in ci_profile.training.models.values()} | {"glove"})
-    expected = ["ceiling_given_category"] + [f"{k}_{e}" for e in encoders for k in ("most_likely_inferred", "ceiling_inferred")]
+    expected = ["ceiling_given_category"] + [f"{k}_{e}" for e in encoders
+                                             for k in ("most_likely_inferred", "ceiling_inferred")]
     assert expected == [r for r in df.index if r.startswith(("ceiling", "most_likely_inferred"))]
     for row in expected:
         r = df.loc[row]

@@ -131,8 +131,8 @@ def search_shards(profile: Profile, verify_models: bool = True) -> list[Shard]:
     for i in range(0, len(rows), k):
         files = tuple(test_dir / r["file"] for r in rows[i : i + k])
         out.append(Shard("search", "test", i // k, profile.paths.search / f"shard-{i // k:05d}.json",
-                         files + tuple(ckpts) + (priors,) + train_descriptions, profile.digest("search", "detector", "render", "training"),
-                         profile.source))
+                         files + tuple(ckpts) + (priors,) + train_descriptions,
+                         profile.digest("search", "detector", "render", "training"), profile.source))
     return out
 
 
