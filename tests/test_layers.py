@@ -109,9 +109,8 @@ def test_the_library_has_no_circle_and_no_upward_import():
 
 def test_no_flat_stage_module_beside_the_subpackages():
     """Only the layer list's own top-level modules stay flat; every stage is a subpackage with a ``stage.py``."""
-    flat = {p.stem for p in HMS.glob("*.py")} - {"__init__"}
-    allowed = {m.split(".")[1] for _, members in hms.LAYERS for m in members if m.count(".") == 1 and (HMS / f"{m.split('.')[1]}.py").exists()}
-    assert flat == allowed == {"profiles", "contents"}
+    flat = {f"hms.{p.stem}" for p in HMS.glob("*.py")} - {"hms.__init__"}
+    assert flat == {"hms.profiles", "hms.contents"}  # the top layer's whole-run modules, nothing else
     for stage in ("objects", "layout", "physics", "vision", "dataset", "learning", "search", "tables"):
         assert (HMS / stage / "stage.py").exists(), stage
 

@@ -76,12 +76,16 @@ class DescriptionClassifier:
         return self.ranked(vector)[0]
 
 
+def _target(house: House, target: str):
+    return next(o for o in house.objects() if o.id == target)
+
+
 def held_out_targets(houses: list[House]) -> list[tuple[str, str]]:
     """(description, category) of every distinct test target: held-out models by construction."""
     out = {}
     for h in houses:
         if h.target is not None:
-            o = next(o for o in h.objects() if o.id == h.target)
+            o = _target(h, h.target)
             out[o.description] = o.category
     return sorted(out.items())
 
@@ -119,8 +123,9 @@ class PlaceDescriber:
         return out
 
 
-def _category(house: House, target: str) -> str:
-    return next(o.category for o in house.objects() if o.id == target)
+def true_category(house: House, target: str) -> str:
+    """``category_of`` as the authors' code: the target's true category."""
+    return _target(house, target).category
 
 
 class PlaceCeiling:
@@ -133,7 +138,7 @@ class PlaceCeiling:
         described = [self.describer.describe(h) for h in train_houses]
         for s in Sampler(train_graphs, "train", seed).evaluation(draws):
             g, places = train_graphs[s.graph], described[s.graph]
-            category = _category(train_houses[s.graph], s.target)
+            category = true_category(train_houses[s.graph], s.target)
             for i, label in zip(s.places, s.place_labels):
                 c = self.counts[(places[g.place_keys[int(i)]], category)]
                 c[0] += int(label > 0.5)
@@ -156,13 +161,8 @@ class PlaceCeiling:
         return out
 
 
-def true_category(house: House, target: str) -> str:
-    return _category(house, target)
-
-
 def inferred_category(classifier: DescriptionClassifier, text: TextVectors):
     """``category_of`` reading the target's description with ``classifier``."""
     def category_of(house: House, target: str) -> str:
-        o = next(o for o in house.objects() if o.id == target)
-        return classifier.predict(text[o.description])
+        return classifier.predict(text[_target(house, target).description])
     return category_of
