@@ -1,7 +1,7 @@
 """Search episodes per second per policy pair, with a fixed reference timed in the same run.
 
     python benchmarks/search.py [--profile quick] [--houses 20] [--rows oracle,random,...]
-        [--columns oracle,random,...]
+        [--columns oracle,random,...] [--load idle[,busy]]
 
 On the profile's test houses (its dataset and trained models must exist: ``hms run`` first),
 every pair runs its episodes in this process on one thread, each house's layers loaded before
@@ -12,12 +12,17 @@ whole evaluation's time that logging the profile's ``search.log_pairs`` adds, an
 reference at the start and the end: a
 fixed numpy z-buffer composite of 8 random 120x160 layers into a 240x320 image, best of 30. This
 VM's speed varies ~2x between days; a reference that moved means the machine was busy.
+
+``--load idle,busy`` times every pair a second time (without logs) while a process of this
+script spins on one core, as an evaluation worker runs beside another program on a laptop; each
+pair's line then has ``episodes_per_s_busy`` and ``busy_vs_idle``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing as mp
 import time
 
 import numpy as np
@@ -42,6 +47,12 @@ def reference() -> float:
     return best * 1000
 
 
+def _spin() -> None:
+    end = time.monotonic() + 3600
+    while time.monotonic() < end:
+        pass
+
+
 def main() -> None:
     import tempfile
     from pathlib import Path
@@ -64,7 +75,11 @@ def main() -> None:
     ap.add_argument("--houses", type=int, default=20)
     ap.add_argument("--rows", default="")
     ap.add_argument("--columns", default="")
+    ap.add_argument("--load", default="idle", help="idle, or idle,busy: also time each pair beside a busy core")
     args = ap.parse_args()
+    loads = args.load.split(",")
+    if loads[0] != "idle" or not set(loads) <= {"idle", "busy"}:
+        ap.error(f"--load {args.load!r}: expected idle or idle,busy")
     torch.set_num_threads(1)
     profile = load_profile(args.profile)
     plan = plan_pairs(profile)
@@ -88,14 +103,18 @@ def main() -> None:
     for ri, row in enumerate(rows):
         for ci, col in enumerate(cols):
             timing = {}
-            for log in (False, True):
+            for log in (False, True, "busy") if "busy" in loads else (False, True):
+                busy = mp.get_context("spawn").Process(target=_spin, daemon=True) if log == "busy" else None
+                if busy:
+                    busy.start()
+                    time.sleep(0.5)  # spinning before the clock starts
                 t0 = time.perf_counter()
                 actions = mcap_bytes = rrd_bytes = 0
                 for data in houses:
                     env = SearchEnv(data, profile.render.crop_size, profile.render.crop_scale)
                     pol = EpisodePolicies(row, col, env, res, np.random.default_rng([cfg.seed, data.house.index, ri, ci]))
                     rec = None
-                    if log:
+                    if log is True:
                         rec = EpisodeRecorder(data, pol, cfg.log_jpeg_quality)
                         env.listeners.append(rec.on_action)
                     actions += run_search(env, pol, cfg.initial_threshold, cfg.max_actions,
@@ -107,6 +126,11 @@ def main() -> None:
                         mcap_bytes += m.stat().st_size
                         rrd_bytes += r.stat().st_size
                 timing[log] = time.perf_counter() - t0
+                if log is True:
+                    logged_bytes = (mcap_bytes, rrd_bytes)
+                if busy:
+                    busy.terminate()
+                    busy.join()
             n = len(houses)
             totals["search_s"] += timing[False]
             if logged_pairs is None or f"{row} x {col}" in logged_pairs:
@@ -115,8 +139,11 @@ def main() -> None:
                               "episodes_per_s_logged": round(n / timing[True], 1),
                               "mean_actions": round(actions / n, 1),
                               "ms_per_action": round(1000 * timing[False] / max(1, actions), 3),
-                              "mcap_kb_per_episode": round(mcap_bytes / n / 1024, 1),
-                              "rrd_kb_per_episode": round(rrd_bytes / n / 1024, 1)}), flush=True)
+                              "mcap_kb_per_episode": round(logged_bytes[0] / n / 1024, 1),
+                              "rrd_kb_per_episode": round(logged_bytes[1] / n / 1024, 1),
+                              **({"episodes_per_s_busy": round(n / timing["busy"], 1),
+                                  "busy_vs_idle": round(timing[False] / timing["busy"], 2)} if "busy" in timing else {})}),
+                  flush=True)
     totals["logging_share_of_evaluation"] = round(totals["profile_logging_s"] / totals["search_s"], 3)
     print(json.dumps({k: round(v, 3) for k, v in totals.items()}))
     print(json.dumps({"reference_ms": {"start": round(ref0, 3), "end": round(reference(), 3)}}))

@@ -36,16 +36,19 @@ LOG_EVERY_S = 30.0
 
 
 def training_progress(context, models: list[str]):
-    """Progress of the training stage, ``report(name, step, steps, metrics)``: under ``hms run`` a
-    bar per model on the terminal (which model of how many, step of steps, loss, elapsed and
-    remaining time), and a Dagster log line with the same figures at the start and end of each
-    model, every 10% and at least every 30 s. ``report(name, 0, 0, {"reused": True})``: a model
-    whose files are intact and current, not trained again."""
+    """Progress of the training stage, ``report(name, step, steps, metrics)``, from models that
+    train side by side (each in its own process): under ``hms run`` a bar per model on the
+    terminal (which model of how many, step of steps, loss, elapsed and remaining time), and a
+    Dagster log line with the same figures at the start and end of each model, every 10% and at
+    least every 30 s. ``report(name, 0, 0, {"reused": True})``: a model whose files are intact and
+    current, not trained again; ``metrics["phase"]``: a step before the training loop (a frozen
+    backbone's feature pass), with a bar of its own."""
     import time
 
     use_bar = os.environ.get("HMS_PROGRESS_BAR") == "1"
-    state: dict = {"name": None, "bar": None, "t0": 0.0, "last_log": 0.0, "last_pct": -100}
     n = len(models)
+    running: dict[str, dict] = {}  # bar key -> its state
+    free_rows: list[int] = []  # terminal rows of closed bars, for the next bar
 
     def report(name: str, step: int, steps: int, metrics: dict) -> None:
         k = models.index(name) + 1 if name in models else 0
@@ -55,27 +58,26 @@ def training_progress(context, models: list[str]):
             return
         now = time.monotonic()
         phase = metrics.get("phase")
-        if phase:  # a step before the training loop (a frozen backbone's feature pass): its own bar
-            name, head = f"{name} {phase}", f"{head} {phase}"
-        if state["name"] != name:
-            if state["bar"] is not None:
-                state["bar"].close()
-            state.update(name=name, t0=now, last_log=0.0, last_pct=-100, bar=None)
+        key = f"{name} {phase}" if phase else name
+        if phase:
+            head = f"{head} {phase}"
+        state = running.get(key)
+        if state is None:
+            state = running[key] = {"t0": now, "last_log": 0.0, "last_pct": -100, "bar": None}
             if use_bar:
                 from tqdm import tqdm
 
-                state["bar"] = tqdm(desc=f"trained_models {k}/{n} {name}", total=steps, unit="crop" if phase else "step",
-                                    leave=True, dynamic_ncols=True)
+                row = free_rows.pop(0) if free_rows else len(running) - 1
+                state["row"] = row
+                state["bar"] = tqdm(desc=f"trained_models {k}/{n} {key}", total=steps, unit="crop" if phase else "step",
+                                    leave=True, dynamic_ncols=True, position=row)
         loss = metrics.get("train/loss")
-        if state["bar"] is not None:
-            bar = state["bar"]
+        bar = state["bar"]
+        if bar is not None:
             bar.update(step - bar.n)  # (not bar.n = step: the rate and the time left come from updates)
             if loss is not None:
                 bar.set_postfix_str(f"loss {loss:.4f}")
             bar.refresh()
-            if step == steps:
-                bar.close()
-                state["bar"] = None
         elapsed = now - state["t0"]
         pct = 100 * step // max(steps, 1)
         if step in (1, steps) or pct >= state["last_pct"] + 10 or now - state["last_log"] >= LOG_EVERY_S:
@@ -84,5 +86,11 @@ def training_progress(context, models: list[str]):
             loss_text = f", loss {loss:.4f}" if loss is not None else ""
             unit = "crops" if phase else "step"
             context.log.info(f"{head}: {unit} {step}/{steps}{loss_text}, {elapsed:.0f} s elapsed, ~{left:.0f} s left")
+        if step == steps:
+            if bar is not None:
+                bar.close()
+                free_rows.append(state["row"])
+                free_rows.sort()
+            del running[key]
 
     return report

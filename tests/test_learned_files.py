@@ -95,6 +95,12 @@ def test_a_checkpoints_bytes_depend_on_its_contents_only(tmp_path):
     a = save_checkpoint(tmp_path / "a.pt", model, DatasetInfo("ci", "f"))
     b = save_checkpoint(tmp_path / "sub" / "other-name.pt", model, DatasetInfo("ci", "f"))
     assert a.read_bytes() == b.read_bytes()  # another name and folder: the same bytes
+    # equal values that are one object here and two there (as a training process, which gets its
+    # profile unpickled, has them): pickle would write the first as a reference
+    cpu = "".join(["c", "pu"])
+    shared = save_checkpoint(tmp_path / "c.pt", model, DatasetInfo("ci", "f"), {"device": cpu, "other": cpu})
+    apart = save_checkpoint(tmp_path / "d.pt", model, DatasetInfo("ci", "f"), {"device": "cpu", "other": "".join("cpu")})
+    assert shared.read_bytes() == apart.read_bytes()
 
 
 def test_two_ci_runs_give_the_same_bytes_but_for_the_listed_files(ci_run, runs_dir, tmp_path):

@@ -246,6 +246,9 @@ class TrainingConfig(_Strict):
     #: torch intra-op threads while training: 1 (the default) is bit-reproducible whatever else the
     #: machine does; 0 takes torch's default (one per core), faster on an idle machine, not reproducible
     threads: Annotated[int, Field(ge=0, le=64)] = 1
+    #: models trained at once, each in a process of its own (the same bytes at any count); 0: one
+    #: per worker core (``workers`` / ``threads``). Each process holds one model's data in memory
+    processes: Annotated[int, Field(ge=0, le=64)] = 0
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
     #: name -> model; every one is trained and gets a Table I row
     models: dict[str, ModelSpec] = Field(default_factory=_default_models)
@@ -391,6 +394,7 @@ class Profile(_Strict):
         # how many models a render process keeps loaded changes only speed; whether it keeps any
         # changes a few pixels (the scale goes into the view matrix): only that is digested
         data["render"]["cached_models"] = data["render"]["cached_models"] > 0
+        data["training"].pop("processes")  # how many models train at once changes no byte of them
         if sections:
             data = {k: data[k] for k in sections}
         blob = json.dumps(data, sort_keys=True).encode()

@@ -55,6 +55,23 @@ def atomic_path(path: Path):
         raise
 
 
+@contextmanager
+def cache_lock(cache: Path):
+    """Exclusive use of ``cache`` while the block makes it: an flock on ``.<name>.lock`` beside it
+    (left in place: removing a lock file races with the next taker). Two training processes
+    that need the same missing cache compute it once; the second reads what the first wrote."""
+    import fcntl
+
+    cache = Path(cache)
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    with open(cache.parent / f".{cache.name}.lock", "a+") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 def write_table_files(folder: Path, stem: str, csv: str, markdown: str, latex: str) -> dict[str, Path]:
     """A table as ``<stem>.csv``, ``.md`` and ``.tex`` in ``folder`` (each written atomically)."""
     paths = {"csv": folder / f"{stem}.csv", "md": folder / f"{stem}.md", "tex": folder / f"{stem}.tex"}

@@ -12,6 +12,7 @@ config is refused with a :class:`CheckpointError` naming the file and what diffe
 from __future__ import annotations
 
 import io
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,14 +43,12 @@ def save_checkpoint(path: Path, model: HMSModel, data: DatasetInfo, train_config
     """Write atomically (a temporary file in the same folder, then a rename)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    payload = {
-        "format": FORMAT,
-        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
-        "model_config": model.config.to_dict(),
-        "profile": data.profile,
-        "data_fingerprint": data.fingerprint,
-        "train_config": dict(train_config or {}),
-    }
+    # the plain values through one JSON round trip: pickle writes an object met twice as a
+    # reference to the first, so equal values that happen to be one object in one process (an
+    # interned "cpu") and two in another (unpickled in a training process) gave other bytes
+    meta = json.loads(json.dumps({"model_config": model.config.to_dict(), "profile": data.profile,
+                                  "data_fingerprint": data.fingerprint, "train_config": dict(train_config or {})}))
+    payload = {"format": FORMAT, "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}, **meta}
     buf = io.BytesIO()  # a file name would become the archive's root folder (the temporary name)
     torch.save(payload, buf)
     atomic_write_bytes(path, buf.getvalue())

@@ -27,6 +27,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Callable
 
@@ -169,10 +170,16 @@ def train_profile_models(profile: Profile, progress: TrainProgress | None = None
     """Train every model of ``profile.training.models`` on the profile's dataset (reusing those
     whose files are intact and made from the same config, schedule and data), each an MLflow
     run; return their records. Damaged feature caches are computed again, whether or not a
-    model needs training."""
+    model needs training.
+
+    Each model trains in a fresh process of its own, ``training.processes`` at a time
+    (:mod:`hms.learning.processes`): its data is let go with its process, and the models train
+    side by side, each on ``training.threads`` torch threads, to the same bytes as one after the
+    other (every model draws from its own seeded streams)."""
     from hms.learning.config import model_config_of
     from hms.learning.data import dataset_info
-    from hms.learning.train import prepare_data, resolve_device, torch_threads, train_model
+    from hms.learning.processes import run_in_processes
+    from hms.learning.train import resolve_device
 
     data_dir = dataset_dir(profile)
     if not (data_dir / "index.json").exists():
@@ -181,82 +188,100 @@ def train_profile_models(profile: Profile, progress: TrainProgress | None = None
     tc = _train_config(profile)
     resolve_device(tc.device)  # a missing GPU stops here, before any work
     info = dataset_info(data_dir)
-    out_dir = profile.paths.models
-    out_dir.mkdir(parents=True, exist_ok=True)
-    from hms.learning.tracking import mark_interrupted_runs
+    profile.paths.models.mkdir(parents=True, exist_ok=True)
+    from hms.learning.tracking import ensure_experiment, mark_interrupted_runs
 
     mark_interrupted_runs(mlflow_uri(profile), f"hms-{profile.name}")  # runs of trainings killed earlier
-    features = profile.paths.features
     damaged = {c for c in feature_caches(profile) if verify_record(c)}
-    records, prepared = [], {}
-    # one text encoder's models one after the other, so that its featurised data (the crops of
-    # every graph: most of the stage's memory) is let go before the next encoder's is made; the
-    # order changes no bytes (every model draws from its own seeded streams)
-    models = list(profile.training.models.items())
-    first = {}
-    for k, (_, spec) in enumerate(models):
-        first.setdefault(spec.text_encoder, k)
-    models.sort(key=lambda item: first[item[1].text_encoder])
-    with torch_threads(tc.threads):  # the feature passes too: the same floats whatever the load
-        for name, spec in models:
-            for enc in [e for e in prepared if e != spec.text_encoder]:
-                del prepared[enc]  # no later model reads it
-                data = None
-                release_memory()
-            config = model_config_of(spec)
-            digest = model_digest(config.to_dict(), tc.to_dict(), info.fingerprint)
-            ckpt = model_paths(profile, name)[1]
-            try:
-                old = _read_model(profile, name, digest)
-            except (ValueError, FileNotFoundError):
-                old = None  # missing, damaged or made from other inputs: train it (again)
-            caches = model_caches(profile, config)
-            if old is not None:
-                old.reused = True
-                records.append(old)
-                if progress:
-                    progress(name, 0, 0, {"reused": True})
-                if not any(c in damaged or not c.exists() for c in caches):
-                    continue  # else its caches are made again (a plain rerun repairs them too)
-            base = prepared.get(config.text_encoder)  # one read and featurisation per text encoder
-            passes = (lambda d, t, _name=name: progress(_name, d, t, {"phase": "feature pass"})) if progress else None
-            data = prepare_data(data_dir, config, features, tc.device, base=base, progress=passes)  # (re)writes caches
-            damaged -= set(caches)
-            if data.pooled_backbone is None:
-                prepared[config.text_encoder] = data
-            if old is not None:
-                continue
-            step_cb = (lambda s, n, m, _name=name: progress(_name, s, n, m)) if progress else None
-            r = train_model(data, config, tc, ckpt, mlflow_uri(profile), experiment=f"hms-{profile.name}", name=name,
-                            progress=step_cb)
-            losses = r.losses[-tc.batches_per_epoch:]
-            rec = ModelRecord(name=name, model=config.to_dict(), training=tc.to_dict(), data_fingerprint=info.fingerprint,
-                              run_id=r.run_id, table1=r.table1.to_dict() if r.table1 else None,
-                              train_seconds=round(r.seconds, 3), graphs_per_s=round(r.graphs_per_s, 2),
-                              crops_per_s=round(r.crops_per_s, 1),
-                              final_loss=float(sum(losses) / max(1, len(losses))), checkpoint_sha256=file_digest(ckpt))
-            _write_model(profile, rec)
-            records.append(rec)
-    prepared.clear()
-    data = None
-    release_memory()
-    order = {n: k for k, n in enumerate(profile.training.models)}
-    return sorted(records, key=lambda r: order[r.name])
+    records: dict[str, ModelRecord] = {}
+    train, repair = [], {}  # models to train; reused models whose feature caches are damaged
+    for name, spec in profile.training.models.items():
+        config = model_config_of(spec)
+        try:
+            old = _read_model(profile, name, model_digest(config.to_dict(), tc.to_dict(), info.fingerprint))
+        except (ValueError, FileNotFoundError):
+            old = None  # missing, damaged or made from other inputs: train it (again)
+        if old is None:
+            train.append(name)
+            continue
+        old.reused = True
+        records[name] = old
+        if progress:
+            progress(name, 0, 0, {"reused": True})
+        repair[name] = {c for c in model_caches(profile, config) if c in damaged or not c.exists()}
+    rewritten = {c for name in train for c in model_caches(profile, model_config_of(profile.training.models[name]))}
+    for name, caches in list(repair.items()):  # a plain rerun repairs the caches no training rewrites
+        repair[name] = caches - rewritten
+        rewritten |= caches
+    tasks = [(name, name in train) for name in profile.training.models if name in train or repair.get(name)]
+    tasks.sort(key=lambda t: -_expected_cost(profile, *t))  # the longest first: both processes finish near together
+    if any(train for _, train in tasks):
+        ensure_experiment(mlflow_uri(profile), f"hms-{profile.name}")  # once, before the processes write to it
+
+    def relay(event) -> None:
+        if progress:
+            progress(*event)
+
+    done = run_in_processes(tasks, partial(_model_task, profile), training_processes(profile),
+                            on_event=relay, what="training")
+    for (name, _), rec in done.items():
+        if rec is not None:
+            records[name] = rec
+    return [records[name] for name in profile.training.models]
 
 
-def release_memory() -> None:
-    """Hand what the stage freed back to the operating system. The stages after training run in
-    the same process (``hms run``'s in-process executor): without this, glibc's allocator keeps
-    the freed heap, and the search and tables inherit a training-sized process (measured on
-    quick, before the models were grouped by encoder: 1183 MB after the stage, 739 MB after this)."""
-    import ctypes
-    import gc
+def training_processes(profile: Profile) -> int:
+    """How many models train at once: ``training.processes``, or (0) one per worker core on one
+    torch thread each (``workers`` divided by ``training.threads``; one when torch picks its own
+    thread count)."""
+    t = profile.training
+    if t.processes:
+        return t.processes
+    return max(1, profile.worker_count() // t.threads) if t.threads else 1
 
-    gc.collect()
-    try:
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-    except (OSError, AttributeError):  # not glibc (macOS, musl): the allocator keeps it
-        pass
+
+def _expected_cost(profile: Profile, name: str, train: bool) -> int:
+    """A rank of how long a task takes: a model that trains its CNN on every crop, then a frozen
+    backbone's (a feature pass), then one without images, then a cache repair alone."""
+    from hms.learning.config import model_config_of
+
+    config = model_config_of(profile.training.models[name])
+    if not train:
+        return 0
+    if not config.uses_images:
+        return 1
+    return 2 if config.frozen_backbone else 3
+
+
+def _model_task(profile: Profile, task: tuple[str, bool], emit) -> ModelRecord | None:
+    """One model in its training process: prepare its data (writing its feature caches) and, when
+    ``task`` says so, train it and write its files; its record, or None when only the caches
+    were made."""
+    from hms.learning.config import model_config_of
+    from hms.learning.data import dataset_info
+    from hms.learning.train import prepare_data, torch_threads, train_model
+
+    name, train = task
+    tc = _train_config(profile)
+    config = model_config_of(profile.training.models[name])
+    data_dir = dataset_dir(profile)
+    info = dataset_info(data_dir)
+    with torch_threads(tc.threads):  # the feature pass too: the same floats whatever the load
+        data = prepare_data(data_dir, config, profile.paths.features, tc.device,
+                            progress=lambda d, t: emit((name, d, t, {"phase": "feature pass"})))
+        if not train:
+            return None
+        ckpt = model_paths(profile, name)[1]
+        r = train_model(data, config, tc, ckpt, mlflow_uri(profile), experiment=f"hms-{profile.name}", name=name,
+                        progress=lambda s, n, m: emit((name, s, n, m)))
+    losses = r.losses[-tc.batches_per_epoch:]
+    rec = ModelRecord(name=name, model=config.to_dict(), training=tc.to_dict(), data_fingerprint=info.fingerprint,
+                      run_id=r.run_id, table1=r.table1.to_dict() if r.table1 else None,
+                      train_seconds=round(r.seconds, 3), graphs_per_s=round(r.graphs_per_s, 2),
+                      crops_per_s=round(r.crops_per_s, 1),
+                      final_loss=float(sum(losses) / max(1, len(losses))), checkpoint_sha256=file_digest(ckpt))
+    _write_model(profile, rec)
+    return rec
 
 
 def check_models(profile: Profile) -> tuple[list[str], dict]:

@@ -201,11 +201,19 @@ def text_vectors(texts: Iterable[str], encoder: str, cache: Path | None = None) 
     entries = _read_cache(Path(cache), encoder) if cache else {}
     missing = [t for t in texts if t not in entries]
     dim = GloveEncoder.dim if encoder == "glove" else MiniLMEncoder.dim
-    if missing:
+    if missing and cache:
+        from hms.core.io import cache_lock
+
+        with cache_lock(cache):  # another training process may be making it: read what it wrote
+            entries = _read_cache(Path(cache), encoder)
+            missing = [t for t in texts if t not in entries]
+            if missing:
+                enc = make_encoder(encoder).encode(missing)
+                entries.update({t: (v, o) for t, v, o in zip(missing, enc.vectors, enc.oov)})
+                _write_cache(Path(cache), encoder, dim, entries)
+    elif missing:
         enc = make_encoder(encoder).encode(missing)
         entries.update({t: (v, o) for t, v, o in zip(missing, enc.vectors, enc.oov)})
-        if cache:
-            _write_cache(Path(cache), encoder, dim, entries)
     return TextVectors(encoder, dim, {t: np.asarray(entries[t][0], np.float32) for t in texts},
                        {t: entries[t][1] for t in texts})
 

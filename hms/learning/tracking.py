@@ -142,6 +142,17 @@ def mark_interrupted_runs(tracking_uri: str, experiment: str) -> list[str]:
             return marked
 
 
+def ensure_experiment(tracking_uri: str, experiment: str) -> str:
+    """The id of ``experiment`` in the store, created (with the store) if missing. Called once
+    before training processes start, so that two of them never race to create the same store
+    or experiment."""
+    client = open_client(tracking_uri)
+    exp = client.get_experiment_by_name(experiment)
+    if exp is not None:
+        return exp.experiment_id
+    return client.create_experiment(experiment, artifact_location=default_artifact_location(tracking_uri))
+
+
 class MlflowRun:
     """One MLflow run: params, buffered step metrics, final metrics, artifacts."""
 

@@ -84,7 +84,18 @@ def resolve_device(name: str) -> torch.device:
 
 def _pooled_features(graphs: list[GraphFeatures], config: ModelConfig, info: DatasetInfo, cache: Path | None,
                      device: torch.device, batch: int = 32, progress=None) -> tuple[list[GraphFeatures], float]:
-    """Attach a frozen backbone's pooled features of every crop; cached per dataset fingerprint."""
+    """Attach a frozen backbone's pooled features of every crop; cached per dataset fingerprint
+    (made by one training process at a time: another that needs it waits and reads it)."""
+    if cache is None:
+        return _attach_pooled(graphs, config, info, None, device, batch, progress)
+    from hms.core.io import cache_lock
+
+    with cache_lock(cache):
+        return _attach_pooled(graphs, config, info, cache, device, batch, progress)
+
+
+def _attach_pooled(graphs: list[GraphFeatures], config: ModelConfig, info: DatasetInfo, cache: Path | None,
+                   device: torch.device, batch: int, progress) -> tuple[list[GraphFeatures], float]:
     keys = [f"{g.house_id}/{o}" for g in graphs for o in g.obj_ids]
     feats = None
     if cache is not None and cache.exists() and not verify_record(cache):  # a damaged cache is computed again

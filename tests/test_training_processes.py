@@ -1,0 +1,95 @@
+"""Models train in processes of their own, a few at a time (hms.learning.processes), to the same
+bytes as one at a time; the stage's own process trains none of them."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+
+import pytest
+
+from hms.learning.processes import run_in_processes
+
+
+def _double(task: int, emit) -> int:
+    emit(("seen", task))
+    return 2 * task
+
+
+def _pid(task: int, emit) -> int:
+    return os.getpid()
+
+
+def _fail_on_two(task: int, emit) -> int:
+    if task == 2:
+        raise ValueError("task 2 is bad")
+    return task
+
+
+def _die_on_one(task: int, emit) -> int:
+    if task == 1:
+        os._exit(3)  # as the kernel's OOM killer or a segfault would leave it: no exception
+    return task
+
+
+def test_tasks_run_in_fresh_processes_and_their_events_reach_the_parent():
+    events = []
+    assert run_in_processes([1, 2, 3], _double, 2, on_event=events.append) == {1: 2, 2: 4, 3: 6}
+    assert sorted(events) == [("seen", 1), ("seen", 2), ("seen", 3)]
+    pids = run_in_processes([1, 2, 3], _pid, 1)
+    assert len(set(pids.values())) == 3 and os.getpid() not in pids.values()  # one process a task, none of them us
+    assert run_in_processes([], _pid, 2) == {}
+
+
+def test_a_failing_task_raises_its_own_error():
+    with pytest.raises(ValueError, match="task 2 is bad"):
+        run_in_processes([1, 2, 3], _fail_on_two, 1)
+
+
+def test_a_process_that_dies_is_named():
+    with pytest.raises(RuntimeError, match=r"training process died.*\b1\b"):
+        run_in_processes([1], _die_on_one, 1, what="training")
+
+
+def _digests(folder) -> dict[str, str]:
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir())
+            if p.suffix in (".json", ".pt", ".npz") and not p.name.endswith(".stats.json")}
+
+
+def test_one_process_at_a_time_gives_the_bytes_of_two(ci_run, ci_profile, runs_dir, tmp_path, monkeypatch):
+    """ci_run trained every model two at a time (ci: 2 workers, 1 thread); here three of them,
+    one of each kind (GloVe, MiniLM, a frozen backbone's feature pass), train again one at a time
+    from nothing but the dataset: every model and cache file has the same bytes."""
+    from hms.learning.stage import train_profile_models, training_processes
+    from tests.conftest import copy_tree
+
+    assert training_processes(ci_profile) == 2
+    runs = tmp_path / "runs"
+    for part in ("dataset", "renders", "objects"):
+        copy_tree(runs_dir / "ci" / part, runs / "ci" / part)
+    monkeypatch.setenv("HMS_RUNS", str(runs))
+    names = ("hms", "hms_minilm", "hms_frozen_efficientnet")
+    t = ci_profile.training
+    one = ci_profile.model_copy(update={"training": t.model_copy(update={
+        "processes": 1, "models": {n: t.models[n] for n in names}})})
+    assert training_processes(one) == 1
+    records = train_profile_models(one)
+    assert [r.name for r in records] == list(names) and not any(r.reused for r in records)
+    mine, theirs = _digests(runs / "ci" / "models"), _digests(runs_dir / "ci" / "models")
+    assert mine and all(mine[k] == theirs[k] for k in mine), [k for k in mine if mine[k] != theirs[k]]
+    assert {k[: -len(".json")] for k in mine if k.endswith(".json") and not k.endswith(".files.json")} == set(names)
+    mine, theirs = _digests(runs / "ci" / "features"), _digests(runs_dir / "ci" / "features")
+    assert mine and all(mine[k] == theirs[k] for k in mine), [k for k in mine if mine[k] != theirs[k]]
+
+
+def test_the_stage_process_trains_no_model(ci_run, ci_profile):
+    """Every MLflow run of ci_run (materialised in this process) names another process as its trainer."""
+    from hms.learning.stage import mlflow_uri
+    from hms.learning.tracking import open_client
+
+    client = open_client(mlflow_uri(ci_profile))
+    exp = client.get_experiment_by_name(f"hms-{ci_profile.name}")
+    runs = client.search_runs([exp.experiment_id])
+    assert len(runs) >= len(ci_profile.training.models)
+    pids = {r.data.tags["hms.pid"] for r in runs}
+    assert str(os.getpid()) not in pids and len(pids) == len(runs)  # a fresh process per model
