@@ -1,7 +1,8 @@
 # Two entry points, both set up what they need first:
 #   make quick   install into .venv (with the real-mesh sources), then run the whole pipeline on
 #                the quick profile
-#   make test    install into .venv (with test extras), then run the test suite (ci profile)
+#   make test    install into .venv (with test extras), then run the test suite (ci profile), one
+#                pytest-xdist worker per core (at most 4)
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
@@ -56,7 +57,7 @@ test: $(STAMP)
 	    echo "no chromium: the browser tests will skip (install it with 'sudo apt-get install chromium')"; \
 	  fi; \
 	fi
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --maxprocesses 4
 
 dev: $(STAMP)
 	$(BIN)/hms dev

@@ -33,19 +33,52 @@ def ci_profile(runs_dir):
     return load_profile("ci")
 
 
-@pytest.fixture(scope="session")
-def ci_run(ci_profile):
-    """Materialise every asset of the ci profile (with its checks) in process."""
+def _materialise_ci():
+    """Every asset of the ci profile (with its checks) materialised in process, into HMS_RUNS."""
     from dagster import DagsterInstance, materialize
 
     from pipeline.definitions import ALL_ASSETS, ALL_CHECKS
     from pipeline.resources import HMSProfile
 
     with DagsterInstance.ephemeral() as instance:
-        result = materialize(
-            [*ALL_ASSETS, *ALL_CHECKS], instance=instance, resources={"hms": HMSProfile(profile="ci")}
-        )
-        yield result
+        return materialize([*ALL_ASSETS, *ALL_CHECKS], instance=instance, resources={"hms": HMSProfile(profile="ci")})
+
+
+@pytest.fixture(scope="session")
+def ci_run(ci_profile, runs_dir, tmp_path_factory):
+    """The whole ci pipeline materialised once per session, in process, through Dagster.
+
+    Under pytest-xdist (``-n 2``: ``make test``) the first worker to get here materialises it
+    into a folder the session's workers share, and keeps its events; each worker then copies
+    the finished run into its own ``runs_dir`` (tests may change their copy) and gets the same
+    result object, rebuilt from the events. One ci run per session instead of one per worker."""
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        yield _materialise_ci()
+        return
+    import fcntl
+
+    from dagster import DagsterRun
+    from dagster._core.execution.execute_in_process_result import ExecuteInProcessResult
+    from dagster._serdes import deserialize_value, serialize_value
+
+    shared = tmp_path_factory.getbasetemp().parent / "ci-run"  # the session's, above each worker's own
+    shared.mkdir(exist_ok=True)
+    events = shared / "result.json"
+    with open(shared / ".lock", "a+") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # the others wait here while the first materialises
+        if not events.exists():
+            os.environ["HMS_RUNS"] = str(shared / "runs")
+            try:
+                result = _materialise_ci()
+            finally:
+                os.environ["HMS_RUNS"] = str(runs_dir)
+            tmp = events.with_suffix(".tmp")
+            tmp.write_text(serialize_value([list(result.all_events), result.dagster_run]))
+            tmp.replace(events)
+    copy_tree(shared / "runs" / "ci", runs_dir / "ci")
+    all_events, run = deserialize_value(events.read_text())
+    assert isinstance(run, DagsterRun)
+    yield ExecuteInProcessResult(all_events, run, None, job_def=None)
 
 
 @pytest.fixture(scope="session")
@@ -129,6 +162,13 @@ def _suite_runs(before: dict, after: dict, pid: int | None = None, root: Path | 
             if me in (tags.get("hms/pid"), tags.get("hms/ppid")) or tags.get("hms/runs", user_runs) != user_runs:
                 out.append(f"{inst}: run {run_id} (outputs in {tags.get('hms/runs', '?')})")
     return out
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist, the tests that need the ci run go last (in their order): while the
+    first worker materialises it, the others run the rest instead of waiting for it."""
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        items.sort(key=lambda item: "ci_run" in getattr(item, "fixturenames", ()))
 
 
 def pytest_sessionstart(session):

@@ -124,7 +124,9 @@ def test_kill_9_at_three_points_then_a_rerun_gives_the_bytes_of_an_uninterrupted
     home.mkdir()
     env = dict(os.environ, HMS_RUNS=str(runs), HMS_DAGSTER_HOME=str(home))
     root = runs / "ci"
-    cmd = [sys.executable, "-m", "pipeline.cli", "run", "--profile", "ci", "--no-progress"]
+    # the generation only: the three kills land in it, and it is what is compared (the learning
+    # half's own kill -9 tests: test_training_faults.py, test_evaluation_faults.py)
+    cmd = [sys.executable, "-m", "pipeline.cli", "run", "--profile", "ci", "--no-progress", "--select", "*dataset_split"]
 
     def start():
         return subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
