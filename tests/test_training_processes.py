@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import time
 
 import pytest
 
@@ -93,3 +94,46 @@ def test_the_stage_process_trains_no_model(ci_run, ci_profile):
     assert len(runs) >= len(ci_profile.training.models)
     pids = {r.data.tags["hms.pid"] for r in runs}
     assert str(os.getpid()) not in pids and len(pids) == len(runs)  # a fresh process per model
+
+
+ORPHAN_SCRIPT = """
+import os, sys, time
+from hms.learning.processes import run_in_processes
+from tests.test_training_processes import _sleep_long
+run_in_processes([1], _sleep_long, 1, on_event=lambda e: print(e, flush=True))
+"""
+
+
+def _sleep_long(task: int, emit) -> int:
+    emit(os.getpid())
+    time.sleep(120)
+    return task
+
+
+def test_a_training_process_stops_when_its_parent_is_killed(tmp_path):
+    """kill -9 of the stage's process (nothing can end the pool then): its child exits within a
+    few seconds instead of training on unseen."""
+    import signal
+    import subprocess
+    import sys
+
+    from tests.conftest import _user_runs_root
+
+    parent = subprocess.Popen([sys.executable, "-c", ORPHAN_SCRIPT], stdout=subprocess.PIPE, text=True,
+                              cwd=_user_runs_root().parent)
+    child = int(parent.stdout.readline())  # the task's process, reporting its pid
+    assert child != parent.pid and _alive(child)
+    os.kill(parent.pid, signal.SIGKILL)
+    parent.wait(timeout=10)
+    deadline = time.monotonic() + 10
+    while _alive(child) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(child), "the training process went on without its parent"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"  # a zombie has exited
+    except FileNotFoundError:
+        return False
