@@ -241,3 +241,22 @@ def test_table1_accuracy_and_bootstrap():
     a, b, c = (bootstrap_accuracy(correct, total, seed=s) for s in (4, 4, 5))
     assert a == b and (a.low, a.high) != (c.low, c.high)
     assert a.low < a.value < a.high and a.value == pytest.approx(correct.sum() / total.sum())
+
+
+def test_a_crop_sequence_cuts_the_batches_of_one_concatenation():
+    """The frozen backbone's feature pass reads the crops of every graph in batches without
+    concatenating them: each slice holds what the same slice of the concatenation holds."""
+    import numpy as np
+    import torch
+
+    from hms.learning.backbones import CropSequence
+
+    rng = np.random.default_rng(0)
+    parts = [rng.integers(0, 255, (n, 4, 4, 3), dtype=np.uint8) for n in (3, 0, 7, 1, 32, 5)]
+    whole = torch.from_numpy(np.concatenate(parts))
+    seq = CropSequence(parts)
+    assert len(seq) == len(whole) == 48
+    for batch in (1, 4, 32, 100):
+        for i in range(0, len(whole), batch):
+            assert torch.equal(seq[i : i + batch], whole[i : i + batch]), (batch, i)
+    assert len(CropSequence([])) == 0 and len(CropSequence([])[0:32]) == 0

@@ -18,6 +18,7 @@ pooled features once for every crop, and the encoder's head then runs on those.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -176,18 +177,46 @@ class CropEncoder(nn.Module):
         return self.head(features)
 
 
+class CropSequence:
+    """The crops of many graphs read as one sequence without concatenating them (one more copy
+    of all 121,759 crops of ``paper`` is 1.5 GB: with it and the other copies of its features, the
+    frozen backbone's training process peaked at 6.1 GB, 2026-12-20): ``len`` and slices, as
+    :func:`backbone_features` reads them; a slice is a uint8 tensor of the same values, so the
+    batches and their features are the same."""
+
+    def __init__(self, parts: list[np.ndarray]) -> None:
+        self.parts = [p for p in parts if len(p)]
+        self.starts = np.cumsum([0] + [len(p) for p in self.parts])
+
+    def __len__(self) -> int:
+        return int(self.starts[-1])
+
+    def __getitem__(self, s: slice) -> torch.Tensor:
+        start, stop, step = s.indices(len(self))
+        if step != 1:
+            raise ValueError("CropSequence: contiguous slices only")
+        pieces, k = [], int(np.searchsorted(self.starts, start, side="right")) - 1
+        while start < stop:
+            part, first = self.parts[k], int(self.starts[k])
+            hi = min(len(part), stop - first)
+            pieces.append(part[start - first : hi])
+            start, k = first + hi, k + 1
+        return torch.from_numpy(np.concatenate(pieces)) if pieces else torch.zeros((0,), dtype=torch.uint8)
+
+
 @torch.inference_mode()
 def backbone_features(encoder: CropEncoder, crops: torch.Tensor, batch: int = 32, progress=None) -> torch.Tensor:
-    """Pooled features of every crop in chunks (the frozen mode's one feature pass). Small
+    """Pooled features of every crop in chunks (the frozen mode's one feature pass; ``crops``: a
+    uint8 tensor or a :class:`CropSequence`). Small
     chunks stay in cache: EfficientNet-Lite0 at 64 px on 2 threads ran ~1000 crops/s in chunks
     of 32, ~550 in chunks of 256. ``progress(done, total)`` after every 64 chunks and at the end."""
     was = encoder.backbone.training
     encoder.backbone.eval()
     device = next(encoder.parameters()).device
-    out = []
+    out = torch.zeros((len(crops), encoder.feature_dim))  # filled in place: no list of chunks to concatenate
     for k, i in enumerate(range(0, len(crops), batch)):
-        out.append(encoder.backbone(normalise_crops(crops[i : i + batch].to(device))).cpu())
+        out[i : i + batch] = encoder.backbone(normalise_crops(crops[i : i + batch].to(device))).cpu()
         if progress and (k % 64 == 63 or i + batch >= len(crops)):
             progress(min(i + batch, len(crops)), len(crops))
     encoder.backbone.train(was)
-    return torch.cat(out) if out else torch.zeros((0, encoder.feature_dim))
+    return out

@@ -241,8 +241,10 @@ def training_processes(profile: Profile) -> int:
 
 
 def _expected_cost(profile: Profile, name: str, train: bool) -> int:
-    """A rank of how long a task takes: a model that trains its CNN on every crop, then a frozen
-    backbone's (a feature pass), then one without images, then a cache repair alone."""
+    """A rank of how long a task takes, so that the longest start first: a frozen backbone's
+    model (its feature pass over every crop, then training: 4.0 + 1.6 min against 4.1-4.6 for the
+    others with images on ``paper``, 2026-12-20), then a model that trains its CNN on the crops,
+    then one without images (1.0-1.2 min), then a cache repair alone."""
     from hms.learning.config import model_config_of
 
     config = model_config_of(profile.training.models[name])
@@ -250,7 +252,7 @@ def _expected_cost(profile: Profile, name: str, train: bool) -> int:
         return 0
     if not config.uses_images:
         return 1
-    return 2 if config.frozen_backbone else 3
+    return 3 if config.frozen_backbone else 2
 
 
 def _model_task(profile: Profile, task: tuple[str, bool], emit) -> ModelRecord | None:

@@ -33,7 +33,7 @@ import torch.nn.functional as F
 from hms.core.errors import ConfigError
 from hms.core.npz import load_npz, save_npz
 from hms.core.shards import record_path, verify_record, write_record
-from hms.learning.backbones import CropEncoder, backbone_features
+from hms.learning.backbones import CropEncoder, CropSequence, backbone_features
 from hms.learning.batch import GraphBatch, collate
 from hms.learning.checkpoint import save_checkpoint
 from hms.learning.config import ModelConfig, TrainConfig
@@ -84,8 +84,9 @@ def resolve_device(name: str) -> torch.device:
 
 def _pooled_features(graphs: list[GraphFeatures], config: ModelConfig, info: DatasetInfo, cache: Path | None,
                      device: torch.device, batch: int = 32, progress=None) -> tuple[list[GraphFeatures], float]:
-    """Attach a frozen backbone's pooled features of every crop; cached per dataset fingerprint
-    (made by one training process at a time: another that needs it waits and reads it)."""
+    """Attach a frozen backbone's pooled features of every crop, and let the crops go (the
+    model reads the features only); cached per dataset fingerprint (made by one training
+    process at a time: another that needs it waits and reads it)."""
     if cache is None:
         return _attach_pooled(graphs, config, info, None, device, batch, progress)
     from hms.core.io import cache_lock
@@ -109,18 +110,17 @@ def _attach_pooled(graphs: list[GraphFeatures], config: ModelConfig, info: Datas
     t0 = time.perf_counter()
     if feats is None:
         enc = CropEncoder(config.backbone, config.image_size, frozen=True).to(device)
-        crops = [g.obj_crop for g in graphs if g.obj_crop is not None]
-        allc = torch.from_numpy(np.concatenate(crops)) if crops else torch.zeros((0, config.image_size, config.image_size, 3), dtype=torch.uint8)
-        feats = backbone_features(enc, allc, batch, progress).numpy()
+        crops = CropSequence([g.obj_crop for g in graphs if g.obj_crop is not None])  # no copy of them all
+        feats = backbone_features(enc, crops, batch, progress).numpy()
         if cache is not None:
             save_npz(cache, {"fingerprint": np.array(info.fingerprint), "backbone": np.array(config.backbone),
                              "image_size": np.array(config.image_size), "keys": np.array(keys, dtype=str),
                              "features": feats.astype(np.float16)})
             write_record(cache, [], info.fingerprint, f"features/{cache.stem}")
-            feats = feats.astype(np.float16).astype(np.float32)  # what a later run reads back
+            np.copyto(feats, feats.astype(np.float16))  # what a later run reads back (in place: 0.8 GB on paper)
     out, k = [], 0
-    for g in graphs:
-        out.append(replace(g, obj_pooled=feats[k : k + g.n_objects]))
+    for g in graphs:  # the crops are let go: a frozen backbone's model reads its pooled features only
+        out.append(replace(g, obj_pooled=feats[k : k + g.n_objects], obj_crop=None))
         k += g.n_objects
     return out, time.perf_counter() - t0
 
@@ -156,7 +156,7 @@ def prepare_data(dataset_dir: Path, config: ModelConfig, cache_dir: Path | None 
         cache = cache_dir / f"pooled_{config.backbone}_{config.image_size}px.npz"
         both, secs = _pooled_features(data.train + data.test, config, data.info, cache, dev, progress=progress)
         n = len(data.train)
-        data = replace(data, train=both[:n], test=both[n:], pooled_backbone=config.backbone,
+        data = replace(data, train=both[:n], test=both[n:], pooled_backbone=config.backbone, with_crops=False,
                        seconds={**(data.seconds or {}), "pooled_features": secs})
     return data
 
@@ -256,7 +256,7 @@ def train_model(data: PreparedData, config: ModelConfig, train_config: TrainConf
     config.validate()
     tc = train_config.validate()
     device = resolve_device(tc.device)
-    if config.uses_images and not data.with_crops:
+    if config.uses_images and not config.frozen_backbone and not data.with_crops:
         raise ValueError("train_model: the data was prepared without crops; prepare it for an image variant")
     if config.frozen_backbone and config.uses_images and data.pooled_backbone != config.backbone:
         raise ValueError(f"train_model: the data carries no pooled {config.backbone} features; "
