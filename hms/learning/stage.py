@@ -215,7 +215,7 @@ def train_profile_models(profile: Profile, progress: TrainProgress | None = None
         rewritten |= caches
     tasks = [(name, name in train) for name in profile.training.models if name in train or repair.get(name)]
     tasks.sort(key=lambda t: -_expected_cost(profile, *t))  # the longest first: both processes finish near together
-    if any(train for _, train in tasks):
+    if any(trains for _, trains in tasks):
         ensure_experiment(mlflow_uri(profile), f"hms-{profile.name}")  # once, before the processes write to it
 
     def relay(event) -> None:
