@@ -15,8 +15,8 @@ Why a process per model, not one process for the stage:
 A task is a module-level function ``fn(task, emit)``; ``emit(event)`` sends a picklable event
 (progress) back to the parent, which hands it to ``on_event`` in its own thread (the Dagster
 log and the terminal's bars are the parent's). Processes are spawned, not forked: no inherited
-Dagster or MLflow state. A child whose parent is gone (killed with kill -9) stops within a second
-instead of training on unseen.
+Dagster or MLflow state. A child whose parent is gone (killed with kill -9) exits instead of
+training on unseen: it looks for its parent twice a second.
 """
 
 from __future__ import annotations
