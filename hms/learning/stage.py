@@ -242,7 +242,7 @@ def training_processes(profile: Profile) -> int:
 
 def _expected_cost(profile: Profile, name: str, train: bool) -> int:
     """A rank of how long a task takes, so that the longest start first: a frozen backbone's
-    model (its feature pass over every crop, then training: 4.0 + 1.6 min against 4.1-4.6 for the
+    model (its feature pass over every crop, then training: 4.4 + 1.6 min against 4.1-4.6 for the
     others with images on ``paper``, 2026-12-20), then a model that trains its CNN on the crops,
     then one without images (1.0-1.2 min), then a cache repair alone."""
     from hms.learning.config import model_config_of

@@ -19,6 +19,7 @@ from __future__ import annotations
 import os
 import re
 from collections import Counter
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Protocol
@@ -26,6 +27,7 @@ from typing import Iterable, Protocol
 import numpy as np
 
 from hms.core.errors import ConfigError
+from hms.core.io import cache_lock
 from hms.core.npz import load_npz, save_npz
 from hms.core.shards import require_intact, verify_record, write_record
 from hms.learning.config import TEXT_ENCODERS
@@ -201,19 +203,16 @@ def text_vectors(texts: Iterable[str], encoder: str, cache: Path | None = None) 
     entries = _read_cache(Path(cache), encoder) if cache else {}
     missing = [t for t in texts if t not in entries]
     dim = GloveEncoder.dim if encoder == "glove" else MiniLMEncoder.dim
-    if missing and cache:
-        from hms.core.io import cache_lock
-
-        with cache_lock(cache):  # another training process may be making it: read what it wrote
+    locked = bool(missing and cache)  # another training process may be making it: wait, read what it wrote
+    with cache_lock(cache) if locked else nullcontext():
+        if locked:
             entries = _read_cache(Path(cache), encoder)
             missing = [t for t in texts if t not in entries]
-            if missing:
-                enc = make_encoder(encoder).encode(missing)
-                entries.update({t: (v, o) for t, v, o in zip(missing, enc.vectors, enc.oov)})
+        if missing:
+            enc = make_encoder(encoder).encode(missing)
+            entries.update({t: (v, o) for t, v, o in zip(missing, enc.vectors, enc.oov)})
+            if cache:
                 _write_cache(Path(cache), encoder, dim, entries)
-    elif missing:
-        enc = make_encoder(encoder).encode(missing)
-        entries.update({t: (v, o) for t, v, o in zip(missing, enc.vectors, enc.oov)})
     return TextVectors(encoder, dim, {t: np.asarray(entries[t][0], np.float32) for t in texts},
                        {t: entries[t][1] for t in texts})
 
