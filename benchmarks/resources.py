@@ -4,7 +4,12 @@
 
 Runs ``hms run --profile P --no-progress --log-level DEBUG`` and samples, once a second, the
 resident set (RSS) of every process in its tree (psutil): the ``hms run`` process itself (Dagster,
-the assets' own work: training, Table I, checks) and the spawned shard workers. Each sample is
+the assets' own work: training, Table I, checks) and the spawned shard workers and training
+processes. The whole tree is given two ways: the RSS summed, which counts a page that several
+processes share (the libraries each maps, the crop store the image models map,
+:mod:`hms.learning.crops`) once per process; and the PSS summed (proportional set size, from
+``/proc/<pid>/smaps_rollup``), which splits each shared page among the processes that map it, so
+that the sum is the memory the tree occupies. Each sample is
 put under the Dagster step running at the time (read from the run's log lines, "Started execution
 of step"), so the table says per stage how much memory the main process and each worker held at
 most. After the run, disk use per stage folder of ``runs/<profile>/`` (``du``-style: the bytes of
@@ -92,19 +97,21 @@ def main() -> None:
             procs = [main_proc, *main_proc.children(recursive=True)]
         except psutil.Error:
             break
-        total, workers = 0, 0
+        total, total_pss, workers = 0, 0, 0
         s = peaks[stage["name"]]
         for p in procs:
             try:
-                rss = p.memory_info().rss
+                mem = p.memory_full_info()  # rss, and pss from /proc/<pid>/smaps_rollup
             except psutil.Error:
                 continue
             kind = _kind(p, proc.pid)
-            total += rss
+            total += mem.rss
+            total_pss += mem.pss
             workers += kind == "worker"
             key = f"{kind}_peak_rss"
-            s[key] = max(s[key], rss)
+            s[key] = max(s[key], mem.rss)
         s["tree_peak_rss"] = max(s["tree_peak_rss"], total)
+        s["tree_peak_pss"] = max(s["tree_peak_pss"], total_pss)
         s["workers_at_once"] = max(s["workers_at_once"], workers)
         if time.time() - last_save > 30:
             save({"running": True, "elapsed_s": round(time.time() - t0, 1)})
@@ -124,12 +131,13 @@ def main() -> None:
 
     mb = 1 << 20
     print(f"\nhms run --profile {args.profile}: exit {rc}, {wall / 60:.1f} min wall, sampled every {args.interval:g} s\n")
-    print("| stage | starts at (min) | main process peak MB | one worker peak MB | workers | whole tree peak MB |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: |")
+    print("| stage | starts at (min) | main process peak MB | one worker peak MB | workers | "
+          "whole tree peak, RSS summed MB | whole tree peak, PSS MB |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
     for name, s in peaks.items():
         print(f"| {name} | {stage_start.get(name, 0) / 60:.1f} | {s.get('main_peak_rss', 0) / mb:.0f} | "
               f"{s.get('worker_peak_rss', 0) / mb:.0f} | {int(s.get('workers_at_once', 0))} | "
-              f"{s.get('tree_peak_rss', 0) / mb:.0f} |")
+              f"{s.get('tree_peak_rss', 0) / mb:.0f} | {s.get('tree_peak_pss', 0) / mb:.0f} |")
     print("\n| folder of runs/%s | disk MB |" % args.profile)
     print("| --- | ---: |")
     for name, b in disk.items():

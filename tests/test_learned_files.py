@@ -219,6 +219,7 @@ def test_every_fault_is_found_by_a_check_and_a_reader_and_a_plain_rerun_repairs_
         root / "models" / "hms_no_object_image.pt": (lambda p: p.write_bytes(p.read_bytes()[:1000]), "trained_models"),
         root / "models" / "hms_context_vector.json": (_edit_table1_value, "trained_models"),
         next((root / "features").glob("pooled_*.npz")): (_flip, "trained_models"),
+        root / "features" / "crops_train.npy": (_flip, "trained_models"),
         root / "features" / "text_glove.npz": (_permute_text_cache, "trained_models"),
         root / "tables" / "table1.md": (lambda p: p.write_text(p.read_text().replace("|", "!", 3)), "table1"),
         root / "tables" / "table2.csv": (lambda p: p.write_text(p.read_text() + "x\n"), "table2"),

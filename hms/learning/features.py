@@ -185,8 +185,22 @@ def featurise_house(house: House, text: TextVectors, dataset_dir: Path | None = 
 
 
 def featurise_split(houses: list[House], text: TextVectors, dataset_dir: Path | None,
-                    with_crops: bool = True) -> list[GraphFeatures]:
-    return [featurise_house(h, text, dataset_dir, with_crops) for h in houses]
+                    with_crops: bool = True, crops: np.ndarray | None = None) -> list[GraphFeatures]:
+    """Every house of a split featurised. ``crops``: the split's crop store
+    (:func:`hms.learning.crops.start_crops`), whose rows each graph then views instead of holding
+    a copy read from the layer files."""
+    if crops is None:
+        return [featurise_house(h, text, dataset_dir, with_crops) for h in houses]
+    out, k = [], 0
+    for h in houses:
+        g = featurise_house(h, text, None, with_crops=False)
+        if g.n_objects:
+            g.obj_crop = crops[k : k + g.n_objects]  # a view of the mapped file, not a copy
+        k += g.n_objects
+        out.append(g)
+    if k != len(crops):
+        raise ValueError(f"the crop store holds {len(crops)} crops where the houses have {k} detections")
+    return out
 
 
 # --- what the camera sees after removals (the search) --------------------------------------

@@ -9,6 +9,8 @@ Files (under ``runs/<profile>/``):
                             what they were made from (config, schedule, data fingerprint)
     features/<cache>.npz    text vectors per encoder, pooled crop features of frozen backbones,
                             each with its ``<cache>.files.json``
+    features/crops_<split>.npy  every start crop of the split, memory-mapped by the image models'
+                            processes (:mod:`hms.learning.crops`), with its ``.files.json``
     mlflow/                 the MLflow store (``mlflow.db``, artifacts), one run per training
     tables/table1.{csv,md,tex}  and ``table1.files.json``
 
@@ -145,16 +147,22 @@ def _train_config(profile: Profile):
 
 
 def feature_caches(profile: Profile) -> list[Path]:
-    """The caches of the training stage that exist: text vectors, pooled crop features."""
+    """The caches of the training stage that exist: text vectors, pooled crop features, crop stores."""
     d = profile.paths.features
-    return sorted(d.glob("*.npz")) if d.is_dir() else []
+    return sorted([*d.glob("*.npz"), *d.glob("crops_*.npy")]) if d.is_dir() else []
 
 
 def model_caches(profile: Profile, config) -> list[Path]:
-    """The feature caches a model's training reads: its encoder's text vectors and, for a frozen
-    backbone, the pooled features of every crop."""
+    """The feature caches a model's training reads: its encoder's text vectors; with images, the
+    splits' crop stores (:mod:`hms.learning.crops`) and, for a frozen backbone, the pooled
+    features of every crop."""
+    from hms.learning.crops import store_path
+    from hms.learning.data import SPLITS
+
     d = profile.paths.features
     caches = [d / f"text_{config.text_encoder}.npz"]
+    if config.uses_images:
+        caches += [store_path(d, split) for split in SPLITS]
     if config.uses_images and config.frozen_backbone:
         caches.append(d / f"pooled_{config.backbone}_{config.image_size}px.npz")
     return caches
@@ -162,7 +170,8 @@ def model_caches(profile: Profile, config) -> list[Path]:
 
 #: ``progress(model name, step, steps, metrics)`` of the training stage; ``(name, 0, 0,
 #: {"reused": True})`` for a model that is not trained again, ``(name, crops done, crops,
-#: {"phase": "feature pass"})`` during a frozen backbone's feature pass
+#: {"phase": "crop store" or "feature pass"})`` while a crop store is written or a frozen
+#: backbone's feature pass runs
 TrainProgress = Callable[[str, int, int, dict], None]
 
 
@@ -270,7 +279,7 @@ def _model_task(profile: Profile, task: tuple[str, bool], emit) -> ModelRecord |
     info = dataset_info(data_dir)
     with torch_threads(tc.threads):  # the feature pass too: the same floats whatever the load
         data = prepare_data(data_dir, config, profile.paths.features, tc.device,
-                            progress=lambda d, t: emit((name, d, t, {"phase": "feature pass"})))
+                            progress=lambda d, t, phase: emit((name, d, t, {"phase": phase})))
         if not train:
             return None
         ckpt = model_paths(profile, name)[1]

@@ -3,7 +3,8 @@
 Two steps, so that variants share the expensive part:
 
 1. :func:`prepare_data` reads a dataset directory once: scene graphs, text vectors (cached per
-   encoder), every graph featurised once with its start crops in memory, and for a frozen
+   encoder), every graph featurised once with a view of its start crops in the split's
+   memory-mapped crop store (:mod:`hms.learning.crops`), and for a frozen
    backbone the pooled features of every crop, computed once and cached.
 2. :func:`train_model` trains one variant on it: a plain loop of sample -> collate -> forward ->
    loss -> step, logging per-step loss and accuracy to MLflow, then Table I on the test split,
@@ -37,6 +38,7 @@ from hms.learning.backbones import CropEncoder, CropSequence, backbone_features
 from hms.learning.batch import GraphBatch, collate
 from hms.learning.checkpoint import save_checkpoint
 from hms.learning.config import ModelConfig, TrainConfig
+from hms.learning.crops import start_crops
 from hms.learning.data import DatasetInfo, dataset_info, load_split
 from hms.learning.evaluate import Table1Row, evaluate_model
 from hms.learning.features import GraphFeatures, featurise_split
@@ -130,7 +132,10 @@ def prepare_data(dataset_dir: Path, config: ModelConfig, cache_dir: Path | None 
     """Read and featurise ``dataset_dir`` for ``config``. Caches (text vectors, pooled crop
     features) go to ``cache_dir`` (default ``<dataset_dir>/../features``). ``base``: data
     already prepared for the same text encoder, reused (only pooled features are added).
-    ``progress(done, total)``: the crops of a frozen backbone's feature pass (when it runs)."""
+    Image variants view their crops in the splits' crop stores (:mod:`hms.learning.crops`, under
+    ``cache_dir``), written first when missing. ``progress(done, total, phase)``: the crops of a
+    crop store being written ("crop store") and of a frozen backbone's feature pass ("feature
+    pass"), when they run."""
     config.validate()
     dataset_dir = Path(dataset_dir)
     cache_dir = Path(cache_dir) if cache_dir else dataset_dir.parent / "features"
@@ -148,13 +153,18 @@ def prepare_data(dataset_dir: Path, config: ModelConfig, cache_dir: Path | None 
         seconds["text"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         with_crops = config.uses_images
-        data = PreparedData(dataset_dir, info, text, featurise_split(train_h, text, dataset_dir, with_crops),
-                            featurise_split(test_h, text, dataset_dir, with_crops), with_crops, seconds=seconds)
+        splits = []
+        for split, houses in (("train", train_h), ("test", test_h)):
+            crops = start_crops(houses, split, dataset_dir, info.fingerprint, cache_dir,
+                                progress and (lambda d, t: progress(d, t, "crop store"))) if with_crops else None
+            splits.append(featurise_split(houses, text, dataset_dir, with_crops, crops))
+        data = PreparedData(dataset_dir, info, text, *splits, with_crops, seconds=seconds)
         seconds["featurise"] = time.perf_counter() - t0
     if config.uses_images and config.frozen_backbone and data.pooled_backbone != config.backbone:
         dev = resolve_device(device)
         cache = cache_dir / f"pooled_{config.backbone}_{config.image_size}px.npz"
-        both, secs = _pooled_features(data.train + data.test, config, data.info, cache, dev, progress=progress)
+        both, secs = _pooled_features(data.train + data.test, config, data.info, cache, dev,
+                                      progress=progress and (lambda d, t: progress(d, t, "feature pass")))
         n = len(data.train)
         data = replace(data, train=both[:n], test=both[n:], pooled_backbone=config.backbone, with_crops=False,
                        seconds={**(data.seconds or {}), "pooled_features": secs})
