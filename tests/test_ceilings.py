@@ -98,7 +98,12 @@ def test_table1_has_the_ceiling_rows_and_the_fair_baseline(ci_run, ci_profile):
     for row in expected:
         r = df.loc[row]
         lo, hi = (float(x) for x in r.container_ci95.split("-"))
-        assert 0 <= lo <= r.container <= hi <= 100 and np.isnan(r.object)
+        assert 0 <= lo <= r.container <= hi <= 100
+        if row.startswith("ceiling"):  # the object ceiling beside the place ceiling
+            lo, hi = (float(x) for x in r.object_ci95.split("-"))
+            assert 0 <= lo <= r.object <= hi <= 100
+        else:
+            assert np.isnan(r.object)
     assert df.loc["ceiling_given_category"].kind == "ceiling"
     assert df.loc["most_likely_inferred_glove"].kind == "baseline (fair)"
     assert "held-out targets" in df.loc["ceiling_inferred_glove"].what
@@ -134,3 +139,88 @@ def test_most_likely_reads_the_category_it_is_given(ci_run, ci_profile, inferred
     room = next(i for k, i in enumerate(s.places) if g.place_level[i] == ROOM)
     label = test[s.graph].rooms[[r.id for r in test[s.graph].rooms].index(g.place_keys[room])].label
     assert sc.places[list(s.places).index(room)] == pytest.approx(rooms[wrong].get(label, 0.0))
+
+
+# --- the ceilings at their two ends: inputs that determine the answer, inputs that carry nothing ---
+
+def _one_target_houses(train, determined: bool):
+    """The ci training houses, each with one candidate target, each container with one shelf
+    (the target's shelf in its own container: a shelf pair of siblings would share a description
+    whatever the labels), every container of one size; rooms and containers labelled ``yes`` on
+    the target's path and ``no`` off it (``determined``) or all ``same``."""
+    import copy
+
+    out = []
+    for h in copy.deepcopy(train):
+        t = h.candidate_targets[0]
+        path = next((r, c, s) for r in h.rooms for c in r.containers for s in c.shelves
+                    if any(o.id == t for o in s.objects))
+        for r in h.rooms:
+            r.label = ("yes" if r is path[0] else "no") if determined else "same"
+            for c in r.containers:
+                c.label = ("yes" if c is path[1] else "no") if determined else "same"
+                c.size = (1.0, 1.0, 1.0)
+                c.shelves = [path[2]] if c is path[1] else c.shelves[:1]
+        h.candidate_targets = [t]
+        out.append(h)
+    return out
+
+
+def _accuracy(samples, places=None, objects=None):
+    from hms.learning.evaluate import SampleScores, table1_accuracy
+
+    scores = [SampleScores(np.zeros(len(s.places)) if places is None else p,
+                           np.zeros(len(s.objects)) if objects is None else o)
+              for s, p, o in zip(samples, places or [None] * len(samples), objects or [None] * len(samples))]
+    return table1_accuracy(samples, scores, 0.5, 0, 10)
+
+
+@pytest.mark.parametrize("determined, expected", [(True, 1.0), (False, 0.5)])
+def test_the_place_ceiling_is_right_where_the_inputs_determine_the_answer_and_a_coin_where_they_carry_nothing(
+        ci_run, ci_profile, determined, expected):
+    from hms.learning.ceilings import true_category
+    from hms.learning.features import featurise_split
+    from hms.learning.sampler import Sampler
+    from hms.learning.text import build_text_vectors
+
+    houses = _one_target_houses(_ci_splits(ci_profile)[0], determined)
+    graphs = featurise_split(houses, build_text_vectors(houses, "glove", None), None, with_crops=False)
+    ceiling = PlaceCeiling(graphs, houses, seed=0, draws=20)
+    samples = Sampler(graphs, "train", 1).evaluation(10)  # other draws of the same houses
+    acc = _accuracy(samples, places=[s.places for s in ceiling.scores(graphs, houses, samples, true_category)])
+    assert acc.container.nodes > 100 and acc.container.value == expected
+
+
+@pytest.mark.parametrize("determined, expected", [(True, 1.0), (False, 0.5)])
+def test_the_object_ceiling_is_right_where_the_inputs_determine_the_answer_and_a_coin_where_they_carry_nothing(
+        ci_run, ci_profile, determined, expected):
+    """Determined: every occluder of the target has a large box, every other object a small one.
+    Nothing: every detected object has the same label and box."""
+    from hms.learning.ceilings import ObjectCeiling, true_category
+    from hms.learning.sampler import Sampler
+
+    train, graphs, _ = _ci_splits(ci_profile)
+    for h, g in zip(train, graphs):
+        g.candidate_targets = g.candidate_targets[:1]
+        occluders = set(g.targets[g.candidate_targets[0]].occluders.tolist()) if g.candidate_targets else set()
+        for i in range(g.n_objects):
+            g.obj_bbox[i] = (0.5, 0.5, 0.4, 0.4) if determined and i in occluders else (0.5, 0.5, 0.1, 0.1)
+        if not determined:
+            g.obj_labels = ["thing"] * g.n_objects
+    ceiling = ObjectCeiling(graphs, train, seed=0, draws=20)
+    samples = Sampler(graphs, "train", 1).evaluation(10)
+    acc = _accuracy(samples, objects=ceiling.scores(graphs, train, samples, true_category))
+    assert acc.object.nodes > 50 and acc.object.value == expected
+
+
+def test_the_object_ceiling_backs_off_to_coarser_descriptions_then_says_no(ci_run, ci_profile):
+    from hms.learning.ceilings import MIN_CELL, ObjectCeiling
+
+    train, graphs, _ = _ci_splits(ci_profile)
+    ceiling = ObjectCeiling(graphs, train, seed=0, draws=5)
+    ceiling.counts = {("category", "cups", "cup", 1, 2): [MIN_CELL - 1, MIN_CELL - 1],  # too few: backs off
+                      ("label", "cup", 1, 2): [MIN_CELL, 4 * MIN_CELL],
+                      ("box", 3, 3): [3 * MIN_CELL, 4 * MIN_CELL]}
+    assert ceiling.score(("cup", 1, 2), "cups") == 0.25
+    assert ceiling.score(("plate", 3, 3), "cups") == 0.75  # an unseen label: its box cell
+    assert ceiling.score(("plate", 0, 0), "cups") == 0.5  # nothing known: no

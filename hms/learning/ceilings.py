@@ -1,4 +1,4 @@
-"""Information ceilings for Table I's container column, and the category a description implies.
+"""Information ceilings for both of Table I's columns, and the category a description implies.
 
 A row of Table I scores sampled place nodes (a room, a container or a shelf, each paired with a
 negative sibling: :mod:`hms.learning.sampler`) as "on the target's path" or not. Whatever a
@@ -13,6 +13,14 @@ for the inputs HMS has of a place, without the images and the objects on shelves
   (``CEILING_DRAWS`` sampler draws per training graph, the sampler of training and of Table I).
   It scores a test node by that share, thresholded at 0.5 like every row; a description never
   seen in training scores 0.5, i.e. "no".
+
+The object column is bounded the same way (:class:`ObjectCeiling`): a sampled object (an
+occluder of the target on its shelf, paired with a non-occluder of the same shelf) is described
+by what HMS has of it without the image, its class label and its visible box (the box's area,
+and the area relative to the shelf's other detections, each in ``OBJECT_BINS`` bins), with the
+target's category; the Bayes classifier of those descriptions is estimated from the training
+graphs' sampled objects, backing off to coarser descriptions where a cell has fewer than
+``MIN_CELL`` samples.
 
 With the category **given**, the ceiling is the data's own ambiguity: what no reader of the
 description could remove. With the category **inferred** from the description by a text
@@ -39,6 +47,10 @@ from hms.world.scene_graph import House
 VOLUME_BINS = 4
 #: sampler draws per training graph from which the ceiling's frequencies are estimated
 CEILING_DRAWS = 50
+#: bins of each box feature of the object ceiling's description (:class:`ObjectDescriber`)
+OBJECT_BINS = 4
+#: fewest training samples a cell of the object ceiling needs to answer (else it backs off)
+MIN_CELL = 10
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -159,6 +171,66 @@ class PlaceCeiling:
             p = np.array([self.score(places[g.place_keys[int(i)]], cat) for i in s.places], dtype=np.float64)
             out.append(SampleScores(p, np.full(len(s.objects), np.nan)))
         return out
+
+
+class ObjectDescriber:
+    """A detected object's description for the object ceiling: its class label, the bin of its
+    visible box's area (quantiles of the training objects' areas) and the bin of that area
+    min-max normalised over the detected objects of its shelf (the ``largest`` baseline's score,
+    in ``OBJECT_BINS`` equal bins), fitted on training graphs."""
+
+    def __init__(self, train_graphs: list[GraphFeatures]) -> None:
+        areas = np.concatenate([g.obj_bbox[:, 2] * g.obj_bbox[:, 3] for g in train_graphs] or [np.zeros(0)])
+        qs = np.linspace(0, 1, OBJECT_BINS + 1)[1:-1]
+        self.edges = np.quantile(areas, qs) if len(areas) else np.zeros(0)
+
+    def describe(self, g: GraphFeatures, i: int) -> tuple[str, int, int]:
+        area = g.obj_bbox[:, 2] * g.obj_bbox[:, 3]
+        on_shelf = area[g.obj_shelf == g.obj_shelf[i]]
+        span = float(on_shelf.max() - on_shelf.min())
+        relative = (area[i] - on_shelf.min()) / span if span > 0 else 0.0
+        return (g.obj_labels[i], int(np.searchsorted(self.edges, area[i], side="right")),
+                min(OBJECT_BINS - 1, int(relative * OBJECT_BINS)))
+
+
+class ObjectCeiling:
+    """The Bayes classifier of an object's description (:class:`ObjectDescriber`) and the
+    target's category, "occludes the target?", from the training graphs' sampled objects. A
+    description with fewer than ``MIN_CELL`` training samples with this category backs off to
+    the description alone, then to the two box bins alone (fewer still: 0.5, "no")."""
+
+    def __init__(self, train_graphs: list[GraphFeatures], train_houses: list[House], seed: int,
+                 draws: int = CEILING_DRAWS) -> None:
+        self.describer = ObjectDescriber(train_graphs)
+        self.counts: dict[tuple, list[int]] = defaultdict(lambda: [0, 0])  # key -> [occluders, all]
+        for s in Sampler(train_graphs, "train", seed).evaluation(draws):
+            g = train_graphs[s.graph]
+            category = true_category(train_houses[s.graph], s.target)
+            for i, label in zip(s.objects, s.object_labels):
+                for key in self._keys(self.describer.describe(g, int(i)), category):
+                    c = self.counts[key]
+                    c[0] += int(label > 0.5)
+                    c[1] += 1
+
+    @staticmethod
+    def _keys(description: tuple[str, int, int], category: str) -> list[tuple]:
+        """The cells of a description, finest first (the back-off order)."""
+        return [("category", category, *description), ("label", *description), ("box", *description[1:])]
+
+    def score(self, description: tuple[str, int, int], category: str) -> float:
+        for key in self._keys(description, category):
+            occluders, n = self.counts.get(key, (0, 0))
+            if n >= MIN_CELL:
+                return occluders / n
+        return 0.5
+
+    def scores(self, graphs: list[GraphFeatures], houses: list[House], samples: list[GraphSample],
+               category_of) -> list[np.ndarray]:
+        """Scores of ``samples``' object nodes (one array per sample), ``category_of`` as
+        :meth:`PlaceCeiling.scores`."""
+        return [np.array([self.score(self.describer.describe(graphs[s.graph], int(i)),
+                                     category_of(houses[s.graph], s.target)) for i in s.objects], dtype=np.float64)
+                for s in samples]
 
 
 def inferred_category(classifier: DescriptionClassifier, text: TextVectors):

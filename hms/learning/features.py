@@ -69,6 +69,7 @@ class GraphFeatures:
     obj_bbox: np.ndarray  # (O, 4) float32
     obj_crop: np.ndarray | None = None  # (O, S, S, 3) uint8
     obj_pooled: np.ndarray | None = None  # (O, F) float32: a frozen backbone's pooled features
+    obj_labels: list[str] = field(default_factory=list)  # (O,) the detector's class labels
     targets: dict[str, TargetInfo] = field(default_factory=dict)
     target: str | None = None  # the test split's target
     candidate_targets: list[str] = field(default_factory=list)  # the training split's targets
@@ -172,6 +173,7 @@ def featurise_house(house: House, text: TextVectors, dataset_dir: Path | None = 
         obj_text=text.stack(obj_labels),
         obj_bbox=np.array(obj_bbox, dtype=np.float32).reshape(-1, 4),
         obj_crop=np.stack(crops) if crops else None,
+        obj_labels=obj_labels,
         target=house.target,
         candidate_targets=list(house.candidate_targets or []),
     )

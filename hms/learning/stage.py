@@ -389,11 +389,12 @@ def build_table1(profile: Profile, records: list[ModelRecord]):
 
 def _ceiling_rows(profile: Profile, train, test, glove, graphs, samples, baseline):
     """Table I's rows beyond the paper that bound what the inputs allow (``hms.learning.ceilings``):
-    the place ceiling with the target's category given, and per text encoder of the profile's
+    the place and object ceilings with the target's category given, and per text encoder of the profile's
     models the same with the category a classifier reads in the description, and ``most_likely``
     given that inferred category (the fair version of the authors' baseline)."""
     from hms.learning.ceilings import (
         DescriptionClassifier,
+        ObjectCeiling,
         PlaceCeiling,
         description_accuracy,
         held_out_targets,
@@ -404,15 +405,22 @@ def _ceiling_rows(profile: Profile, train, test, glove, graphs, samples, baselin
     from hms.learning.features import featurise_split
     from hms.learning.text import build_text_vectors
 
+    from hms.learning.evaluate import SampleScores
+
     tc = _train_config(profile)
-    ceiling = PlaceCeiling(featurise_split(train, glove, None, with_crops=False), train, tc.eval_seed)
+    train_graphs = featurise_split(train, glove, None, with_crops=False)
+    places = PlaceCeiling(train_graphs, train, tc.eval_seed)
+    objects = ObjectCeiling(train_graphs, train, tc.eval_seed)
 
     def ceiling_row(category_of):
-        t = table1_accuracy(samples, ceiling.scores(graphs, test, samples, category_of), 0.5, tc.eval_seed, tc.bootstrap)
-        return t.container.to_dict() if t.container else None, None
+        scores = [SampleScores(p.places, o) for p, o in zip(places.scores(graphs, test, samples, category_of),
+                                                            objects.scores(graphs, test, samples, category_of))]
+        t = table1_accuracy(samples, scores, 0.5, tc.eval_seed, tc.bootstrap)
+        return (t.container.to_dict() if t.container else None, t.object.to_dict() if t.object else None)
 
     rows = [("ceiling_given_category", ceiling_row(true_category),
-             "the best any scorer of a place's room, container label and volume can do, category given")]
+             "the best any scorer of a place's room, container label and volume, and of an object's label "
+             "and box (without the image), can do, category given")]
     targets = held_out_targets(test)
     for enc in sorted({s.text_encoder for s in profile.training.models.values()} | {"glove"}):
         text = glove if enc == "glove" else build_text_vectors(train + test, enc, profile.paths.features / f"text_{enc}.npz")
