@@ -290,3 +290,30 @@ def test_checkpoint_round_trip_and_refusals(data, tmp_path):
     bad.write_bytes(path.read_bytes()[:100])
     with pytest.raises(CheckpointError, match=r"bad\.pt"):
         load_checkpoint(bad)
+
+
+def test_a_target_named_by_its_category_reads_the_category_vector(dataset_dir):
+    """``model.target_text: category`` (beyond the paper): every target's text is its category's
+    vector, everything else of the graph as with descriptions; a model config stores the key
+    only when it is not the paper's (older records keep their digest)."""
+    from hms.learning.features import featurise_split, target_name
+
+    houses = load_split(dataset_dir, "train")[:3]
+    text = build_text_vectors(houses, "glove", None)
+    named = featurise_split(houses, text, None, with_crops=False)
+    by_category = featurise_split(houses, text, None, with_crops=False, target_text="category")
+    objects = {o.id: o for h in houses for o in h.objects()}
+    checked = 0
+    for a, b in zip(named, by_category):
+        np.testing.assert_array_equal(a.place_text, b.place_text)
+        np.testing.assert_array_equal(a.obj_text, b.obj_text)
+        for t in a.targets:
+            o = objects[t]
+            np.testing.assert_array_equal(a.targets[t].text, text[o.description])
+            np.testing.assert_array_equal(b.targets[t].text, text[o.category])
+            checked += not np.array_equal(text[o.description], text[o.category])
+    assert checked > 0
+    with pytest.raises(ValueError, match="target_text"):
+        target_name(next(iter(objects.values())), "name")
+    assert "target_text" not in ModelConfig().to_dict()
+    assert ModelConfig(target_text="category").validate().to_dict()["target_text"] == "category"

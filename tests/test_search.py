@@ -756,3 +756,23 @@ def test_most_likely_scores_rooms_and_containers_by_the_priors(house):
     assert pol.place_score("r1") == room_p["pans"].get("bedroom", 0.0)
     assert pol.place_score("r0/c1") == pytest.approx(label_p["pans"]["cabinet"])
     assert pol.place_score(T_SHELF) == 1.0
+
+
+def test_a_model_that_reads_the_category_is_given_the_category_in_the_search(house, tiny_models):
+    """The same weights, ``target_text`` description or category: the search featurises the
+    target as the model was trained to read it, so the scores differ."""
+    import torch
+
+    from hms.learning.config import ModelConfig
+    from hms.learning.model import HMSModel
+
+    named = tiny_models["hms"]
+    by_category = HMSModel(ModelConfig(target_text="category"), pretrained=False).eval()
+    by_category.load_state_dict(named.state_dict())
+    scores = {}
+    for name, model in (("description", named), ("category", by_category)):
+        with torch.no_grad():
+            pol = EpisodePolicies("hms", "hms", SearchEnv(house), resources(house, {"hms": model}),
+                                  np.random.default_rng(0))
+            scores[name] = [pol.place_score(k) for k in house.keys]
+    assert scores["description"] != scores["category"]

@@ -222,6 +222,9 @@ class ModelSpec(_Strict):
     backbone: str = "small"
     #: pretrained backbone fixed, its crop features computed once and cached
     frozen_backbone: bool = False
+    #: the target's text the model reads in training and both tables: description (the paper's
+    #: task) or category (beyond the paper: the target named by its category, e.g. "canned_food")
+    target_text: str = "description"
 
 
 def _default_models() -> dict[str, ModelSpec]:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import io
 import json
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
@@ -78,7 +78,7 @@ def load_checkpoint(path: Path, expect_data: DatasetInfo | None = None, expect_c
             raise CheckpointError(f"{path}: trained on another version of the {data.profile!r} dataset "
                                   f"(fingerprint {data.fingerprint}, now {expect_data.fingerprint}); retrain")
     if expect_config is not None and saved != expect_config:
-        diff = {k: (v, getattr(expect_config, k)) for k, v in saved.to_dict().items() if getattr(expect_config, k) != v}
+        diff = {k: (v, getattr(expect_config, k)) for k, v in asdict(saved).items() if getattr(expect_config, k) != v}
         raise CheckpointError(f"{path}: trained with another model config (saved, expected: {diff}); retrain")
     model = HMSModel(saved, pretrained=False)
     try:

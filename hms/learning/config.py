@@ -21,6 +21,9 @@ BACKBONES = ("small", "resnet18", "efficientnet_lite0")
 #: backbones whose ImageNet weights ship in an installed package (frozen mode needs them)
 PRETRAINED_BACKBONES = ("efficientnet_lite0",)
 DEVICES = ("cpu", "cuda")
+#: how the target is named to the model: its description (the paper's task), or its category
+#: (a bound beyond the paper: what reading the description costs, measured on HMS itself)
+TARGET_TEXTS = ("description", "category")
 
 
 def _one_of(key: str, value, allowed: tuple) -> None:
@@ -42,11 +45,14 @@ class ModelConfig:
     embed_dim: int = 100  # every node, edge and target vector
     crop_dim: int = 256  # CNN head output
     head_dropout: float = 0.1  # the paper's head: Dropout-Linear-ReLU-Dropout-Linear
+    #: the target's text the model reads, in training and both tables (TARGET_TEXTS)
+    target_text: str = "description"
 
     def validate(self) -> "ModelConfig":
         _one_of("model.variant", self.variant, VARIANTS)
         _one_of("model.text_encoder", self.text_encoder, TEXT_ENCODERS)
         _one_of("model.backbone", self.backbone, BACKBONES)
+        _one_of("model.target_text", self.target_text, TARGET_TEXTS)
         if self.frozen_backbone and self.backbone not in PRETRAINED_BACKBONES and self.uses_images:
             raise ConfigError(
                 f"model.frozen_backbone: backbone {self.backbone!r} has no pretrained weights to freeze; "
@@ -75,7 +81,12 @@ class ModelConfig:
         return self.variant != "no_message_passing"
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """Every field, but ``target_text`` only when it is not the paper's: the records and
+        checkpoints of models made before the option existed keep their digest."""
+        d = asdict(self)
+        if d["target_text"] == "description":
+            del d["target_text"]
+        return d
 
     @staticmethod
     def from_dict(d: dict) -> "ModelConfig":
@@ -148,4 +159,4 @@ def train_preset(name: str, **overrides) -> TrainConfig:
 def model_config_of(spec) -> ModelConfig:
     """The ModelConfig of a profile's ``training.models`` entry (hms.core.config.ModelSpec), validated."""
     return ModelConfig(variant=spec.variant, text_encoder=spec.text_encoder, backbone=spec.backbone,
-                       frozen_backbone=spec.frozen_backbone).validate()
+                       frozen_backbone=spec.frozen_backbone, target_text=spec.target_text).validate()

@@ -128,16 +128,26 @@ def _start_detections(shelf: Shelf, dataset_dir: Path | None, with_crops: bool) 
     return dets
 
 
+def target_name(o: ObjectInstance, target_text: str = "description") -> str:
+    """The text a model reads for target ``o``: its description, or (``target_text="category"``,
+    a bound beyond the paper) its category."""
+    if target_text == "description":
+        return o.description
+    if target_text == "category":
+        return o.category
+    raise ValueError(f"target_text must be description or category, not {target_text!r}")
+
+
 def featurise_house(house: House, text: TextVectors, dataset_dir: Path | None = None, with_crops: bool = True,
                     observed: dict[str, list[ObjectDetection]] | None = None,
-                    targets: list[str] | None = None) -> GraphFeatures:
+                    targets: list[str] | None = None, target_text: str = "description") -> GraphFeatures:
     """Featurise ``house`` once.
 
     ``with_crops`` reads each detected object's start crop from the shelf's layer file under
     ``dataset_dir`` (not needed by the no-image variants). ``observed`` replaces, per shelf id,
     the start's detections (ids, boxes, crops): the search's view after removals. ``targets`` are
     the objects to describe as possible targets (default: the test target and the training
-    candidates)."""
+    candidates), each by :func:`target_name` (``target_text``)."""
     places, index = place_rows(house)
     obj_ids, obj_shelf, obj_labels, obj_bbox, crops = [], [], [], [], []
     path: dict[str, tuple[int, int, int]] = {}  # every object (detected or not) -> its places
@@ -182,20 +192,21 @@ def featurise_house(house: House, text: TextVectors, dataset_dir: Path | None = 
         targets = ([house.target] if house.target else []) + list(house.candidate_targets or [])
     for t in dict.fromkeys(targets):
         occluders = [obj_index[o] for o in (objects[t].occluders or []) if o in obj_index]
-        g.targets[t] = TargetInfo(path[t], np.array(occluders, dtype=np.int64), text[objects[t].description])
+        g.targets[t] = TargetInfo(path[t], np.array(occluders, dtype=np.int64), text[target_name(objects[t], target_text)])
     return g
 
 
 def featurise_split(houses: list[House], text: TextVectors, dataset_dir: Path | None,
-                    with_crops: bool = True, crops: np.ndarray | None = None) -> list[GraphFeatures]:
+                    with_crops: bool = True, crops: np.ndarray | None = None,
+                    target_text: str = "description") -> list[GraphFeatures]:
     """Every house of a split featurised. ``crops``: the split's crop store
     (:func:`hms.learning.crops.start_crops`), whose rows each graph then views instead of holding
     a copy read from the layer files."""
     if crops is None:
-        return [featurise_house(h, text, dataset_dir, with_crops) for h in houses]
+        return [featurise_house(h, text, dataset_dir, with_crops, target_text=target_text) for h in houses]
     out, k = [], 0
     for h in houses:
-        g = featurise_house(h, text, None, with_crops=False)
+        g = featurise_house(h, text, None, with_crops=False, target_text=target_text)
         if g.n_objects:
             g.obj_crop = crops[k : k + g.n_objects]  # a view of the mapped file, not a copy
         k += g.n_objects

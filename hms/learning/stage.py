@@ -438,6 +438,8 @@ def _describe(model: dict) -> str:
     parts = [model["variant"], model["text_encoder"]]
     if model["variant"] not in ("no_object_image", "context_vector"):
         parts.append(model["backbone"] + (" frozen" if model["frozen_backbone"] else ""))
+    if model.get("target_text", "description") != "description":
+        parts.append(f"target named by its {model['target_text']}")
     return ", ".join(parts)
 
 

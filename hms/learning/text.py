@@ -164,6 +164,7 @@ def dataset_texts(houses: Iterable[House]) -> list[str]:
                     for o in s.objects:
                         texts.add(o.class_label)
                         texts.add(o.description)
+                        texts.add(o.category)  # a target named by its category (model.target_text)
     return sorted(texts)
 
 

@@ -61,6 +61,7 @@ class PreparedData:
     with_crops: bool
     pooled_backbone: str | None = None  # whose pooled features the graphs carry
     seconds: dict | None = None  # time of each preparation step
+    target_text: str = "description"  # how the graphs name their targets (ModelConfig.target_text)
 
 
 @contextmanager
@@ -141,7 +142,7 @@ def prepare_data(dataset_dir: Path, config: ModelConfig, cache_dir: Path | None 
     cache_dir = Path(cache_dir) if cache_dir else dataset_dir.parent / "features"
     seconds: dict[str, float] = {}
     if base is not None and Path(base.dataset_dir) == dataset_dir and base.text.encoder == config.text_encoder \
-            and (base.with_crops or not config.uses_images):
+            and (base.with_crops or not config.uses_images) and base.target_text == config.target_text:
         data = base
     else:
         t0 = time.perf_counter()
@@ -157,8 +158,9 @@ def prepare_data(dataset_dir: Path, config: ModelConfig, cache_dir: Path | None 
         for split, houses in (("train", train_h), ("test", test_h)):
             crops = start_crops(houses, split, dataset_dir, info.fingerprint, cache_dir,
                                 progress and (lambda d, t: progress(d, t, "crop store"))) if with_crops else None
-            splits.append(featurise_split(houses, text, dataset_dir, with_crops, crops))
-        data = PreparedData(dataset_dir, info, text, *splits, with_crops, seconds=seconds)
+            splits.append(featurise_split(houses, text, dataset_dir, with_crops, crops, config.target_text))
+        data = PreparedData(dataset_dir, info, text, *splits, with_crops, seconds=seconds,
+                            target_text=config.target_text)
         seconds["featurise"] = time.perf_counter() - t0
     if config.uses_images and config.frozen_backbone and data.pooled_backbone != config.backbone:
         dev = resolve_device(device)

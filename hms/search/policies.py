@@ -91,7 +91,8 @@ class ModelScores:
         if env.version == self._version:
             return
         target = env.house.target
-        g = featurise_house(env.house, self.text, with_crops=False, observed=env.observed(), targets=[target])
+        g = featurise_house(env.house, self.text, with_crops=False, observed=env.observed(), targets=[target],
+                            target_text=self.model.config.target_text)
         b = collate([g], [full_graph(g, 0, target)], crops="none")
         if self.model.crop_encoder is not None:
             new = [d for d in _detections(env) if d.id not in self._codes]
