@@ -119,6 +119,8 @@ PROFILE_CASES = {
                              r"training\.models\.m\.text_encoder: unknown value 'bert'; expected one of glove, minilm"),
     "unknown_backbone": (_set("training", models={"m": {"backbone": "vgg"}}),
                          r"training\.models\.m\.backbone: unknown value 'vgg'; expected one of small, resnet18"),
+    "unknown_threshold_mode": (_set("search", thresholds="sometimes"),
+                               r"search\.thresholds: Input should be 'per_episode' or 'carried'"),
     "unknown_target_text": (_set("training", models={"m": {"target_text": "name"}}),
                             r"training\.models\.m\.target_text: unknown value 'name'; expected one of description, category"),
     "unknown_stackable_category": (_set("generation", stackable_categories=["unicorns"]),

@@ -776,3 +776,18 @@ def test_a_model_that_reads_the_category_is_given_the_category_in_the_search(hou
                                   np.random.default_rng(0))
             scores[name] = [pol.place_score(k) for k in house.keys]
     assert scores["description"] != scores["category"]
+
+
+def test_thresholds_carried_from_an_earlier_episode_are_where_the_search_starts(house):
+    """An episode that skipped a node (0.05 < 0.1) ends with that level's threshold at 0.05; a
+    search started at those thresholds (``search.thresholds: carried``) explores it in its first
+    pass."""
+    _, first = search(house, "oracle", "largest", place={T_CONT: 0.05})
+    assert first.passes == 2 and first.thresholds[1] == 0.05
+    env = SearchEnv(house)
+    pol = Scripted("oracle", "largest", env, resources(house, DUMMY_MODELS), np.random.default_rng(0),
+                   place={T_CONT: 0.05})
+    second = run_search(env, _guard(pol), first.thresholds, 1000)
+    assert second.found and second.passes == 1 and second.thresholds == first.thresholds
+    with pytest.raises(ValueError, match="one per level"):
+        run_search(SearchEnv(house), pol, [0.1, 0.1], 1000)

@@ -229,3 +229,38 @@ def test_hms_tables_prints_both_tables(ci_run, capsys):
     out = capsys.readouterr().out
     assert "Table I" in out and "Table II" in out
     assert "| oracle |" in out and "| container \\ object |" in out
+
+
+def test_carried_thresholds_start_each_episode_where_the_pairs_last_one_ended(ci_run, ci_profile, profile_file,
+                                                                              tmp_path, monkeypatch, episodes):
+    """``search.thresholds: carried`` (the authors' eval_search.py): one shard per pair, its
+    episodes in the test split's order, each starting at the thresholds the pair's previous
+    episode ended with; the first at ``initial_threshold``."""
+    from hms.core.paths import profile_dir
+    from hms.profiles import load_profile
+    from hms.search.evaluate import load_episodes, plan_pairs, run_evaluation, search_shards
+
+    runs = tmp_path / "runs"
+    for part in ("dataset", "features", "models", "renders/test"):
+        copy_tree(profile_dir("ci") / part, runs / "ci" / part)
+    monkeypatch.setenv("HMS_RUNS", str(runs))
+    profile = load_profile(profile_file(name="ci", edit=lambda d: d.setdefault("search", {}).update(
+        thresholds="carried")))
+    plan = plan_pairs(profile)
+    assert len(search_shards(profile)) == len(plan.pairs)
+    run_evaluation(profile)
+    carried = load_episodes(profile)
+    assert len(carried) == len(episodes) and carried["index"].nunique() >= 2
+    lowered = 0
+    for (row, col), g in carried.groupby(["row", "column"], sort=False):
+        chain = g.sort_values("index").to_dict("records")
+        assert chain[0]["thresholds"]["start"] == [profile.search.initial_threshold] * 4
+        for before, after in zip(chain, chain[1:]):
+            assert after["thresholds"]["start"] == before["thresholds"]["end"], (row, col)
+        lowered += chain[0]["thresholds"]["end"] != chain[0]["thresholds"]["start"]
+    assert lowered > 0  # some pair lowered a threshold in its first episode: the carry is visible
+    # the first house's episodes are the per-episode search's; the second's start elsewhere
+    first = carried[carried["index"] == carried["index"].min()]
+    base = episodes.set_index(["house", "row", "column"])
+    for e in first.to_dict("records"):
+        assert e["steps"] == base.loc[(e["house"], e["row"], e["column"]), "steps"]

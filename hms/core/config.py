@@ -278,6 +278,10 @@ class SearchConfig(_Strict):
     object_policies: list[str] = Field(default_factory=lambda: list(names.OBJECT_POLICIES))
     #: every level's skip threshold at the start of an episode (paper: 0.1)
     initial_threshold: Prob = 0.1
+    #: per_episode: the skip thresholds start at initial_threshold in every episode; carried (the
+    #: authors' eval_search.py): an episode starts where the same pair's episode on the previous
+    #: test graph left them (one shard per pair, its houses in the test split's order)
+    thresholds: Literal["per_episode", "carried"] = "per_episode"
     #: an episode stops unsuccessful after this many actions (reported when it happens)
     max_actions: Annotated[int, Field(ge=1, le=100000)] = 1000
     #: test houses per evaluation shard (all policy pairs of a house run in one shard)

@@ -3,7 +3,10 @@
 Files (under ``runs/<profile>/search/``):
     shard-00000.json        the episodes of ``search.houses_per_shard`` test houses, every pair:
                             per episode the pair, target, whether it was found, the action count
-                            by kind and every action (kind, node, label, score)
+                            by kind and every action (kind, node, label, score). With
+                            ``search.thresholds: carried``, shard i holds the i-th pair's episodes
+                            on every test house, in order, each with its thresholds at the start
+                            and the end
     shard-00000.files.json  the shard's record (sha256 of every file it wrote)
     figures/example_<house>.png   Figure 5: the target's shelf as the HMS x HMS search first saw
                             it, each visible object's box coloured by its HMS score
@@ -127,12 +130,17 @@ def search_shards(profile: Profile, verify_models: bool = True) -> list[Shard]:
 
         train_descriptions = tuple(shard_path(profile, "dataset", "train", i)
                                    for i, _ in enumerate(shard_ranges(profile, "train")))
+    digest = profile.digest("search", "detector", "render", "training")
+    if profile.search.thresholds == "carried":  # a chain per pair: each episode starts where the last ended
+        files = tuple(test_dir / r["file"] for r in rows)
+        return [Shard("search", "test", i, profile.paths.search / f"shard-{i:05d}.json",
+                      files + tuple(ckpts) + (priors,) + train_descriptions, digest, profile.source)
+                for i in range(len(plan.pairs))]
     out = []
     for i in range(0, len(rows), k):
         files = tuple(test_dir / r["file"] for r in rows[i : i + k])
         out.append(Shard("search", "test", i // k, profile.paths.search / f"shard-{i // k:05d}.json",
-                         files + tuple(ckpts) + (priors,) + train_descriptions,
-                         profile.digest("search", "detector", "render", "training"), profile.source))
+                         files + tuple(ckpts) + (priors,) + train_descriptions, digest, profile.source))
     return out
 
 
@@ -172,7 +180,7 @@ def _search_worker(shard: Shard) -> dict:
     from hms.houses.workers import worker_profile
     from hms.search.env import HouseData, SearchEnv
     from hms.search.policies import EpisodePolicies
-    from hms.search.procedure import run_search
+    from hms.search.procedure import LEVELS, run_search
     from hms.world.scene_graph import House, dumps
 
     profile = worker_profile(shard.profile_ref)
@@ -182,6 +190,9 @@ def _search_worker(shard: Shard) -> dict:
     stamp = tuple((m, (profile.paths.models / f"{m}.pt").stat().st_mtime_ns) for m in models)
     res = _resources(shard.profile_ref, models, tuple(plan.encoders(profile)), stamp)
     n_houses = sum(1 for p in shard.inputs if p.parent.name == "test" and p.suffix == ".json")
+    carried = cfg.thresholds == "carried"
+    pairs = [plan.pairs[shard.index]] if carried else plan.pairs  # carried: one pair's chain over the houses
+    thresholds = {pair: [cfg.initial_threshold] * len(LEVELS) for pair in pairs}
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the same floats whatever the machine's core count
     episodes, figures, logs = [], [], []
@@ -192,69 +203,73 @@ def _search_worker(shard: Shard) -> dict:
             house = House.from_dict(read_json(path))
             data = HouseData(house, profile.paths.dataset, profile.detector.min_visible,
                              profile.detector.occluder_min_fraction)
-            for ri, row in enumerate(plan.rows):
-                for ci, col in enumerate(plan.columns):
-                    env = SearchEnv(data, profile.render.crop_size, profile.render.crop_scale)
-                    rng = np.random.default_rng([cfg.seed, house.index, ri, ci])
-                    pol = EpisodePolicies(row, col, env, res, rng)
-                    first_view = {}
-                    example = row == "hms" and col == "hms" and house.index < cfg.examples
-                    logged = cfg.log_pairs is None or f"{row} x {col}" in set(cfg.log_pairs) | set(ALWAYS_LOGGED)
-                    recorder = None
-                    if logged:
-                        from hms.episodes.timeline import EpisodeRecorder
+            for row, col in pairs:
+                ri, ci = plan.rows.index(row), plan.columns.index(col)
+                env = SearchEnv(data, profile.render.crop_size, profile.render.crop_scale)
+                rng = np.random.default_rng([cfg.seed, house.index, ri, ci])
+                pol = EpisodePolicies(row, col, env, res, rng)
+                first_view = {}
+                example = row == "hms" and col == "hms" and house.index < cfg.examples
+                logged = cfg.log_pairs is None or f"{row} x {col}" in set(cfg.log_pairs) | set(ALWAYS_LOGGED)
+                recorder = None
+                if logged:
+                    from hms.episodes.timeline import EpisodeRecorder
 
-                        recorder = EpisodeRecorder(data, pol, cfg.log_jpeg_quality)
-                        env.listeners.append(recorder.on_action)
+                    recorder = EpisodeRecorder(data, pol, cfg.log_jpeg_quality)
+                    env.listeners.append(recorder.on_action)
 
-                    def hook(env_, shelf, dets, scores, _fv=first_view, _example=example, _rec=recorder):
-                        if _example and shelf == env_.data.target_shelf and not _fv:
-                            _fv.update(detections=list(dets), scores=list(scores),
-                                       removed=frozenset(env_.removed.get(shelf, set())))
-                        if _rec is not None:
-                            _rec.on_view(env_, shelf, dets, scores)
+                def hook(env_, shelf, dets, scores, _fv=first_view, _example=example, _rec=recorder):
+                    if _example and shelf == env_.data.target_shelf and not _fv:
+                        _fv.update(detections=list(dets), scores=list(scores),
+                                   removed=frozenset(env_.removed.get(shelf, set())))
+                    if _rec is not None:
+                        _rec.on_view(env_, shelf, dets, scores)
 
-                    t_ep = time.perf_counter()
-                    r = run_search(env, pol, cfg.initial_threshold, cfg.max_actions,
-                                   hook if (example or logged) else None)
-                    stats["episodes"] += 1
-                    stats["found"] += int(r.found)
-                    stats["bound_hit"] += int(r.bound_hit)
-                    stats["actions"] += r.n_actions
-                    stats[f"seconds/{row}/{col}"] += time.perf_counter() - t_ep
-                    if recorder is not None:
-                        from hms.episodes.index import log_paths
-                        from hms.episodes.mcap_log import write_mcap
-                        from hms.episodes.rerun_log import write_rrd
+                t_ep = time.perf_counter()
+                start = thresholds[(row, col)]
+                r = run_search(env, pol, start, cfg.max_actions, hook if (example or logged) else None)
+                if carried:
+                    thresholds[(row, col)] = r.thresholds
+                stats["episodes"] += 1
+                stats["found"] += int(r.found)
+                stats["bound_hit"] += int(r.bound_hit)
+                stats["actions"] += r.n_actions
+                stats[f"seconds/{row}/{col}"] += time.perf_counter() - t_ep
+                if recorder is not None:
+                    from hms.episodes.index import log_paths
+                    from hms.episodes.mcap_log import write_mcap
+                    from hms.episodes.rerun_log import write_rrd
 
-                        t_log = time.perf_counter()
-                        mcap, rrd = log_paths(profile, house.id, row, col)
-                        # a shard run again (another of its files damaged) keeps the intact logs of
-                        # its unchanged episodes: Rerun's recordings are not byte-reproducible
-                        if not kept_file(mcap):
-                            write_mcap(recorder.timeline, mcap)
-                        if not kept_file(rrd):
-                            write_rrd(recorder.timeline, rrd)
-                        logs += [mcap, rrd]
-                        stats["logged_episodes"] += 1
-                        stats["log_bytes/mcap"] += mcap.stat().st_size
-                        stats["log_bytes/rrd"] += rrd.stat().st_size
-                        # the recorder's time inside the search is in seconds/row/col; this is the writing
-                        stats["seconds/log_writing"] += time.perf_counter() - t_log
-                    episodes.append({
-                        "house": house.id, "index": house.index, "target": house.target,
-                        "description": data.target.description, "row": row, "column": col,
-                        "found": r.found, "actions": r.n_actions, "passes": r.passes, "bound_hit": r.bound_hit,
-                        "logged": logged,
-                        "counts": r.counts(),
-                        "steps": [[a.kind, a.node, a.label, a.score] for a in r.actions],
-                    })
-                    if example and first_view:
-                        from hms.search.figures import example_figure
+                    t_log = time.perf_counter()
+                    mcap, rrd = log_paths(profile, house.id, row, col)
+                    # a shard run again (another of its files damaged) keeps the intact logs of
+                    # its unchanged episodes: Rerun's recordings are not byte-reproducible
+                    if not kept_file(mcap):
+                        write_mcap(recorder.timeline, mcap)
+                    if not kept_file(rrd):
+                        write_rrd(recorder.timeline, rrd)
+                    logs += [mcap, rrd]
+                    stats["logged_episodes"] += 1
+                    stats["log_bytes/mcap"] += mcap.stat().st_size
+                    stats["log_bytes/rrd"] += rrd.stat().st_size
+                    # the recorder's time inside the search is in seconds/row/col; this is the writing
+                    stats["seconds/log_writing"] += time.perf_counter() - t_log
+                episodes.append({
+                    "house": house.id, "index": house.index, "target": house.target,
+                    "description": data.target.description, "row": row, "column": col,
+                    "found": r.found, "actions": r.n_actions, "passes": r.passes, "bound_hit": r.bound_hit,
+                    "logged": logged,
+                    "counts": r.counts(),
+                    "steps": [[a.kind, a.node, a.label, a.score] for a in r.actions],
+                })
+                if carried:
+                    episodes[-1]["thresholds"] = {"start": list(start), "end": list(r.thresholds)}
+                if example and first_view:
+                    from hms.search.figures import example_figure
 
-                        out = profile.paths.search / "figures" / f"example_{house.id}.png"
-                        example_figure(data, first_view, out)
-                        figures.append(out)
+                    out = profile.paths.search / "figures" / f"example_{house.id}.png"
+                    example_figure(data, first_view, out)
+                    figures.append(out)
             stats["houses"] += 1
     finally:
         torch.set_num_threads(threads)

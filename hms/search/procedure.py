@@ -20,15 +20,17 @@ to a skipped node's score or removes an object, and there are finitely many of e
 search ends; ``max_actions`` bounds it besides (a bounded episode is reported, not hidden).
 Scores are recomputed only when the observed graph changes (see :class:`hms.search.policies.ModelScores`).
 
-Differences from the authors' ``eval_search.py``, deliberate: the thresholds are reset for each
-episode (theirs carried over from one test graph to the next), and the room threshold drops at
-once like the others (theirs at the next pass: the same search, since the pass ends there).
+Differences from the authors' ``eval_search.py``, deliberate: by default the thresholds are reset
+for each episode (theirs carried over from one test graph to the next: ``search.thresholds:
+carried`` does that, passing an episode's final thresholds to the next one), and the room
+threshold drops at once like the others (theirs at the next pass: the same search, since the
+pass ends there).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Sequence
 
 from hms.search.env import Action, SearchEnv
 from hms.search.policies import EpisodePolicies
@@ -70,10 +72,17 @@ class _Stop(Exception):
 ViewHook = Callable[[SearchEnv, str, list, list], None]
 
 
-def run_search(env: SearchEnv, policies: EpisodePolicies, initial_threshold: float = 0.1,
+def run_search(env: SearchEnv, policies: EpisodePolicies, initial_threshold: float | Sequence[float] = 0.1,
                max_actions: int = 1000, on_view: ViewHook | None = None) -> EpisodeResult:
-    """Search ``env``'s house for its target with ``policies`` (see the module docstring)."""
-    thresholds = [float(initial_threshold)] * len(LEVELS)
+    """Search ``env``'s house for its target with ``policies`` (see the module docstring).
+    ``initial_threshold``: every level's threshold at the start, or one per level (``LEVELS``;
+    an earlier episode's ``thresholds``, carried)."""
+    if isinstance(initial_threshold, (int, float)):
+        thresholds = [float(initial_threshold)] * len(LEVELS)
+    else:
+        thresholds = [float(t) for t in initial_threshold]
+        if len(thresholds) != len(LEVELS):
+            raise ValueError(f"initial_threshold: one per level ({', '.join(LEVELS)}), got {len(thresholds)}")
     passes = 0
 
     def budget() -> None:
