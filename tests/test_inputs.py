@@ -121,6 +121,8 @@ PROFILE_CASES = {
                          r"training\.models\.m\.backbone: unknown value 'vgg'; expected one of small, resnet18"),
     "unknown_threshold_mode": (_set("search", thresholds="sometimes"),
                                r"search\.thresholds: Input should be 'per_episode' or 'carried'"),
+    "category_once_not_a_bool": (_set("generation", category_once_per_house="sometimes"),
+                                 r"generation\.category_once_per_house: Input should be a valid boolean"),
     "unknown_target_text": (_set("training", models={"m": {"target_text": "name"}}),
                             r"training\.models\.m\.target_text: unknown value 'name'; expected one of description, category"),
     "unknown_stackable_category": (_set("generation", stackable_categories=["unicorns"]),

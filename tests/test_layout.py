@@ -163,3 +163,39 @@ def test_layout_check_refuses_a_model_twice_on_a_shelf_and_a_repeated_held_out_m
     other.model_id = held_obj.model_id
     problems, _ = check_layouts(houses, prof, "test", held_out=held)
     assert any("held-out model" in p for p in problems), problems
+
+
+def test_category_once_per_house_stocks_each_category_on_one_shelf_and_drops_the_rest(ci_profile, ci_library):
+    """``generation.category_once_per_house`` (the authors' generator): in every house each
+    category on one shelf at most, the first in the priors' container order; shelves and
+    containers left with nothing dropped; the checks pass (presence no longer tested). The
+    default stocks a category on several shelves of a house."""
+    def cats_per_house(houses):
+        return [Counter(cat for _, s in h.shelves() for cat in {c for _, c in s.categories}) for h in houses]
+
+    default, _ = _sample(ci_profile, ci_library, "train", 30)
+    assert any(n > 1 for c in cats_per_house(default) for n in c.values())
+    g = ci_profile.generation.model_copy(update={"category_once_per_house": True, "train_graphs": 30})
+    once_profile = ci_profile.model_copy(update={"generation": g})
+    once, stats = _sample(once_profile, ci_library, "train", 30)
+    assert all(n == 1 for c in cats_per_house(once) for n in c.values())
+    assert all({o.category for o in s.objects} <= {c for _, c in s.categories} for h in once for _, s in h.shelves())
+    assert stats.counts["categories_already_in_house"] > 0 and stats.counts["containers_dropped_category_once"] > 0
+    assert sum(h.counts()["containers"] for h in once) < sum(h.counts()["containers"] for h in default)
+    # the first shelf that draws a category keeps it: replayed in the priors' container order,
+    # each shelf holds exactly its prior's categories not stocked before it
+    priors = load_priors(once_profile, "train")
+    order = {cp.name: k for k, cp in enumerate(priors.containers)}
+    for h in once:
+        stocked = set()
+        for c in sorted(h.containers(), key=lambda c: order[c.prior]):
+            cp = priors.containers[order[c.prior]]
+            expected = []
+            for sp in cp.shelves:
+                left = [(side, cat) for side, cat in sp.categories if cat not in stocked]
+                stocked |= {cat for _, cat in left}
+                if left:
+                    expected.append((sp.slot, left))
+            assert [(s.slot, s.categories) for s in c.shelves] == expected, (h.id, c.prior)
+    problems, summary = check_layouts(once, once_profile, "train", priors=load_priors(once_profile, "train"))
+    assert problems == [] and summary["presence_tested"] is False

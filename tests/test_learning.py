@@ -302,9 +302,9 @@ def test_a_target_named_by_its_category_reads_the_category_vector(dataset_dir):
     text = build_text_vectors(houses, "glove", None)
     named = featurise_split(houses, text, None, with_crops=False)
     by_category = featurise_split(houses, text, None, with_crops=False, target_text="category")
-    objects = {o.id: o for h in houses for o in h.objects()}
     checked = 0
-    for a, b in zip(named, by_category):
+    for h, a, b in zip(houses, named, by_category):
+        objects = {o.id: o for o in h.objects()}  # ids are per house
         np.testing.assert_array_equal(a.place_text, b.place_text)
         np.testing.assert_array_equal(a.obj_text, b.obj_text)
         for t in a.targets:
@@ -314,6 +314,6 @@ def test_a_target_named_by_its_category_reads_the_category_vector(dataset_dir):
             checked += not np.array_equal(text[o.description], text[o.category])
     assert checked > 0
     with pytest.raises(ValueError, match="target_text"):
-        target_name(next(iter(objects.values())), "name")
+        target_name(next(houses[0].objects()), "name")
     assert "target_text" not in ModelConfig().to_dict()
     assert ModelConfig(target_text="category").validate().to_dict()["target_text"] == "category"

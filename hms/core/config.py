@@ -91,6 +91,10 @@ class GenerationConfig(_Strict):
     priors_train: str = "priors/train.yaml"
     priors_test: str = "priors/test.yaml"
     containers: str = "containers.yaml"
+    #: the authors' house generator (off by default): a category is stocked once per house, on the
+    #: first shelf (in the priors' container order) that draws it; a later shelf of the category
+    #: goes without it, a shelf left with none is dropped, a container left with no shelf too
+    category_once_per_house: bool = False
     #: objects of one category on one half of a shelf
     objects_per_side: tuple[SmallPos, SmallPos] = (3, 6)
     #: objects of one category spanning a whole shelf

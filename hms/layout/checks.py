@@ -92,7 +92,9 @@ def check_layouts(houses: list[House], profile: Profile, split: str, priors=None
     """House counts; 1-2 categories and the configured number of objects per shelf, only of the
     shelf's categories; no model twice on one shelf; a held-out model at most once in a test
     house; no empty container or room; with ``priors``: container presence and rooms as the
-    priors say (see :func:`prior_fidelity` and ``PRIOR_P_VALUE``)."""
+    priors say (see :func:`prior_fidelity` and ``PRIOR_P_VALUE``; presence not with
+    ``generation.category_once_per_house``, which drops containers by design, and a container's
+    room still follows its priors)."""
     g = profile.generation
     problems = []
     expected = g.train_graphs if split == "train" else g.test_graphs
@@ -148,8 +150,10 @@ def check_layouts(houses: list[House], profile: Profile, split: str, priors=None
         fid = prior_fidelity(houses, priors)
         summary["priors"] = fid
         summary["containers_outside_ci95"] = sorted(k for k, v in fid.items() if not v.get("within_ci95", True))
+        presence = not profile.generation.category_once_per_house  # that option drops containers by design
+        summary["presence_tested"] = presence
         for name, v in fid.items():
-            if v.get("p_value", 1.0) < PRIOR_P_VALUE:
+            if presence and v.get("p_value", 1.0) < PRIOR_P_VALUE:
                 problems.append(f"{split}: container {name} present in {v['present']}/{v['houses']} houses, "
                                 f"prior {v['prior']} (binomial p = {v['p_value']:.2g})")
             chi = v.get("rooms_chi2")

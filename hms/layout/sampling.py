@@ -20,6 +20,10 @@ house index), so houses are independent of each other and of how they are sharde
 
 Unlike the authors' generator, a category may appear in several containers of one house (the
 paper's text: the same container type in several rooms with different contents).
+``generation.category_once_per_house`` is theirs: a category is stocked only on the first shelf
+that draws it (containers in the priors' order), a shelf left with no category is dropped, and a
+container left with no shelf; containers then drop out, and where a category stands no longer
+follows the priors table that ``most_likely`` reads.
 """
 
 from __future__ import annotations
@@ -127,6 +131,7 @@ def sample_house(
     # in test houses a held-out model occurs at most once: the test target must be unambiguous
     once = held_out_set(library, profile) if split == "test" else set()
     uses: Counter = Counter()  # model id -> objects of it in the house so far
+    stocked: set[str] = set()  # categories already on a shelf (generation.category_once_per_house)
 
     rooms: dict[str, list[Container]] = {}
     next_container = next_shelf = next_object = 0
@@ -149,12 +154,20 @@ def sample_house(
         next_container += 1
         for sp in cp.shelves:
             geom = model.shelf(sp.slot)
-            counts = _counts_for_shelf(rng, sp.categories, profile)
+            categories = list(sp.categories)
+            if g.category_once_per_house:
+                categories = [(side, cat) for side, cat in sp.categories if cat not in stocked]
+                stocked |= {cat for _, cat in categories}
+                stats.add("categories_already_in_house", len(sp.categories) - len(categories))
+                if not categories:
+                    stats.add("shelves_dropped_category_once")
+                    continue
+            counts = _counts_for_shelf(rng, categories, profile)
             stats.add("objects_asked", sum(counts))
             chosen: list[tuple[str, str, ObjectModel, float]] = []  # side, category, model, scale
             on_shelf: set[str] = set()
             spare: list[tuple[str, str, ObjectModel]] = []  # models not taken for lack of area
-            for (side, cat), n in zip(sp.categories, counts):
+            for (side, cat), n in zip(categories, counts):
                 region = geom.area * (1.0 if side == "whole" else 0.5)
                 if cat in g.stackable_categories:
                     region *= 2.0  # flat objects of these categories may be piled two high
@@ -200,7 +213,7 @@ def sample_house(
                 Shelf(
                     id=f"s{next_shelf}",
                     slot=sp.slot,
-                    categories=list(sp.categories),
+                    categories=categories,
                     width=geom.width,
                     depth=geom.depth,
                     clearance=geom.clearance,
@@ -210,6 +223,9 @@ def sample_house(
                 )
             )
             next_shelf += 1
+        if not container.shelves:  # every category of its shelves already in the house
+            stats.add("containers_dropped_category_once")
+            continue
         rooms.setdefault(room, []).append(container)
     if split == "test":
         _ensure_held_out(rooms, library, once, rng, stats)
