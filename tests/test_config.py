@@ -110,3 +110,33 @@ def test_model_cache_size_is_not_in_the_digest_but_its_use_is(profile_file):
     assert render_digest(400) != render_digest(0)
     width = load_profile(profile_file(edit=lambda d: d.setdefault("render", {}).update(width=160)))
     assert width.digest("render") != render_digest(400)
+
+
+def test_options_added_later_leave_the_digest_alone_at_their_default_and_change_it_otherwise():
+    """A run made before an option existed is reused: at its default the option is not in the
+    digest (the digest is the hash of the dump without it); at another value the digest moves."""
+    import hashlib
+    import json
+
+    from hms.core.config import LATER_OPTIONS
+    from hms.profiles import load_profile
+
+    p = load_profile("ci")
+    data = p.model_dump(mode="json")
+    data["render"]["cached_models"] = data["render"]["cached_models"] > 0
+    data["training"].pop("processes")
+    for section, options in LATER_OPTIONS.items():
+        for key in options:
+            del data[section][key]
+    for spec in data["training"]["models"].values():
+        del spec["target_text"]
+    assert p.digest() == hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+    changed = {"generation": ("category_once_per_house", True), "render": ("crops", "closeup"),
+               "search": ("thresholds", "carried")}
+    assert set(changed) == set(LATER_OPTIONS)
+    for section, (key, value) in changed.items():
+        q = p.model_copy(update={section: getattr(p, section).model_copy(update={key: value})})
+        assert q.digest(section) != p.digest(section), (section, key)
+    models = {**p.training.models, "hms": p.training.models["hms"].model_copy(update={"target_text": "category"})}
+    q = p.model_copy(update={"training": p.training.model_copy(update={"models": models})})
+    assert q.digest("training") != p.digest("training")

@@ -174,3 +174,50 @@ def test_render_check_data_on_disk(ci_run, ci_profile):
             assert o.detected == (o.visibility >= ci_profile.detector.min_visible)
             if not o.detected:
                 assert o.occluders, o.id  # something (or only the carcass) hides it
+
+
+def test_closeup_crops_are_a_second_cameras_view_and_the_search_sees_them(ci_run, ci_profile, ci_library, renderer,
+                                                                          tmp_path, monkeypatch):
+    """``render.crops: closeup`` (the authors' object images): every object of a shelf gets the
+    crop of a camera 0.3 m in front of it; a detected object's stored crop is its close-up, which
+    differs from the crop cut from the shelf's render; the search's detections carry close-ups."""
+    import copy
+
+    from hms.search.env import HouseData, SearchEnv
+    from hms.vision.layers import load_shelf_files, render_house
+
+    house = copy.deepcopy(load_houses(ci_profile, "placements", "test")[0])
+    monkeypatch.setenv("HMS_RUNS", str(tmp_path))  # the files of this render: not the ci run's
+    profile = ci_profile.model_copy(update={"name": "ci_closeup",
+                                            "render": ci_profile.render.model_copy(update={"crops": "closeup"})})
+    render_house(house, ci_library, profile, renderer)
+    differ = compared = 0
+    for c, s in house.shelves():
+        layers, crops, closeups = load_shelf_files(profile.paths.root / s.render["layers"])
+        detected = [o.id for o in s.objects if o.detected]
+        assert set(detected) <= set(closeups) <= {o.id for o in s.objects}
+        rgb, _, _ = layers.composite()
+        for o in s.objects:
+            if o.detected:
+                np.testing.assert_array_equal(crops[o.id], closeups[o.id])
+                shelf_crop = square_crop(rgb, o.bbox, ci_profile.render.crop_size, ci_profile.render.crop_scale)
+                compared += 1
+                differ += float(np.abs(shelf_crop.astype(int) - closeups[o.id].astype(int)).mean()) > 10
+    assert compared > 5 and differ > compared / 2
+    # the search's detections carry close-ups, also an object first detected after removals
+    # (an object the close camera cannot see, behind another, has none: the shelf's cut stands in)
+    s, hidden, closeups = next((s, o, cu) for _, s in house.shelves()
+                               for cu in [load_shelf_files(profile.paths.root / s.render["layers"])[2]]
+                               for o in s.objects if not o.detected and o.removals and o.id in cu)
+    house.target = hidden.id  # found when its removals are done: the episode runs until then
+    data = HouseData(house, profile.paths.dataset, profile.detector.min_visible, profile.detector.occluder_min_fraction)
+    env = SearchEnv(data)
+    room, container, shelf = data.target_path()
+    env.enter_room(room)
+    env.open_container(container)
+    seen = {d.id: d.crop for d in env.look_shelf(shelf)}
+    for r in hidden.removals:
+        seen |= {d.id: d.crop for d in env.remove_object(r)}
+    assert hidden.id in seen
+    for oid, crop in seen.items():
+        np.testing.assert_array_equal(crop, closeups[oid])

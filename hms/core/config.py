@@ -192,6 +192,11 @@ class RenderConfig(_Strict):
     cached_models: Annotated[int, Field(ge=0, le=100000)] = 400
     crop_size: Annotated[int, Field(ge=8, le=512)] = 64
     crop_scale: Annotated[float, Field(ge=1.0, le=4.0)] = 1.2  # crop side / larger bbox side
+    #: an object's image: "shelf", the square around its visible pixels cut from the shelf's
+    #: render; "closeup" (the authors' generator, off by default), a second camera 0.3 m in front
+    #: of and 0.1 m above the object, aimed at it, the square around the object's mask in that
+    #: render (every object of the shelf, for the search's later detections too)
+    crops: Literal["shelf", "closeup"] = "shelf"
     #: stored previews are the render upscaled this much (hms show-shelf draws larger ones)
     preview_scale: Annotated[int, Field(ge=1, le=4)] = 1
 
@@ -331,6 +336,18 @@ class SearchConfig(_Strict):
         return self
 
 
+#: options added after runs of the profiles existed, with their defaults (the paper's behaviour
+#: or this project's): :meth:`Profile.digest` leaves each out at its default, so adding one
+#: does not make every stage of an existing run run again
+LATER_OPTIONS = {
+    "generation": {"category_once_per_house": False},
+    "render": {"crops": "shelf"},
+    "search": {"thresholds": "per_episode"},
+}
+#: the same for each model of ``training.models``
+MODEL_TARGET_TEXT_DEFAULT = "description"
+
+
 class Profile(_Strict):
     """A whole run profile. ``name`` must match the file name."""
 
@@ -400,8 +417,17 @@ class Profile(_Strict):
         return self.model_copy(update={"training": self.training.model_copy(update={"device": device})})
 
     def digest(self, *sections: str) -> str:
-        """Stable hash of the named sections (all when none), for shard reuse decisions."""
+        """Stable hash of the named sections (all when none), for shard reuse decisions. An
+        option of ``LATER_OPTIONS`` at its default is left out: a run made before it existed is
+        still reused."""
         data = self.model_dump(mode="json")
+        for section, options in LATER_OPTIONS.items():
+            for key, default in options.items():
+                if data[section].get(key) == default:
+                    del data[section][key]
+        for spec in data["training"]["models"].values():
+            if spec.get("target_text") == MODEL_TARGET_TEXT_DEFAULT:
+                del spec["target_text"]
         # how many models a render process keeps loaded changes only speed; whether it keeps any
         # changes a few pixels (the scale goes into the view matrix): only that is digested
         data["render"]["cached_models"] = data["render"]["cached_models"] > 0

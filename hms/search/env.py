@@ -66,6 +66,8 @@ class ShelfData:
     layers: ShelfLayers
     view: ShelfView
     start_crops: dict[str, np.ndarray]
+    #: ``render.crops: closeup``: every object's close-up, its image whenever it is detected
+    closeups: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 class HouseData:
@@ -119,12 +121,12 @@ class HouseData:
 
     def shelf_data(self, key: str) -> ShelfData:
         if key not in self._data:
-            from hms.vision.layers import load_shelf_layers
+            from hms.vision.layers import load_shelf_files
 
             shelf = self.shelves[key]
-            layers, crops = load_shelf_layers(layers_path(self.dataset_dir, shelf))
+            layers, crops, closeups = load_shelf_files(layers_path(self.dataset_dir, shelf))
             self._data[key] = ShelfData(shelf, layers, ShelfView(layers, self.min_visible, self.occluder_min_fraction),
-                                        crops)
+                                        crops, closeups)
         return self._data[key]
 
 
@@ -243,7 +245,9 @@ class SearchEnv:
                 continue
             crop = self._crops.get(oid)
             if crop is None:
-                if not removed and oid in sd.start_crops:
+                if oid in sd.closeups:  # render.crops: closeup: the object's one image, as the authors'
+                    crop = sd.closeups[oid]
+                elif not removed and oid in sd.start_crops:
                     crop = sd.start_crops[oid]  # the renders stage cut it from the same composite
                 else:
                     if rgb is None:

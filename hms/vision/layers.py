@@ -84,11 +84,19 @@ def arrays_to_layers(a: dict[str, np.ndarray]) -> ShelfLayers:
     return layers
 
 
-def load_shelf_layers(path: Path) -> tuple[ShelfLayers, dict[str, np.ndarray]]:
-    """The layers of one shelf and its start crops (object id -> crop)."""
+def load_shelf_files(path: Path) -> tuple[ShelfLayers, dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """The layers of one shelf, its start crops and its close-ups (object id -> crop; close-ups
+    only in a file written with ``render.crops: closeup``), from one read of the file."""
     a = load_npz(path)
     crops = {str(i): c for i, c in zip(a.get("crop_ids", []), a.get("crops", []))}
-    return arrays_to_layers(a), crops
+    closeups = {str(i): c for i, c in zip(a.get("closeup_ids", []), a.get("closeups", []))}
+    return arrays_to_layers(a), crops, closeups
+
+
+def load_shelf_layers(path: Path) -> tuple[ShelfLayers, dict[str, np.ndarray]]:
+    """The layers of one shelf and its start crops (object id -> crop)."""
+    layers, crops, _ = load_shelf_files(path)
+    return layers, crops
 
 
 # --- pictures --------------------------------------------------------------------------------
@@ -201,13 +209,22 @@ def render_house(house: House, library, profile: Profile, renderer: ShelfRendere
             if o.detected:
                 stats[f"visible_height_px/{b}"] += 1
         rgb, _, _ = layers.composite()
+        r = profile.render
         crop_ids = [o.id for o in s.objects if o.detected and o.bbox is not None]
-        crops = np.stack(
-            [square_crop(rgb, obs[i].bbox, profile.render.crop_size, profile.render.crop_scale) for i in crop_ids]
-        ) if crop_ids else np.zeros((0, profile.render.crop_size, profile.render.crop_size, 3), np.uint8)
+        shelf_crops = {i: square_crop(rgb, obs[i].bbox, r.crop_size, r.crop_scale) for i in crop_ids}
         arrays = layers_to_arrays(layers)
+        if r.crops == "closeup":  # every object's close-up; a detected one the close camera misses keeps its shelf crop
+            closeups = renderer.closeups(shelf_geometry(s), container_model(profile, c), shelf_objects(s), library,
+                                         r.width, r.height, r.fov, r.crop_size, r.crop_scale)
+            stats["closeup_missing"] = stats.get("closeup_missing", 0) + sum(i not in closeups for i in crop_ids)
+            shelf_crops = {i: closeups.get(i, shelf_crops[i]) for i in crop_ids}
+            ids = [o.id for o in s.objects if o.id in closeups]
+            arrays["closeup_ids"] = np.array(ids, dtype="<U16")
+            arrays["closeups"] = np.stack([closeups[i] for i in ids]) if ids else \
+                np.zeros((0, r.crop_size, r.crop_size, 3), np.uint8)
         arrays["crop_ids"] = np.array(crop_ids, dtype="<U16")
-        arrays["crops"] = crops
+        arrays["crops"] = np.stack([shelf_crops[i] for i in crop_ids]) if crop_ids else \
+            np.zeros((0, r.crop_size, r.crop_size, 3), np.uint8)
         npz = base / f"{s.id}.npz"
         nbytes = save_npz(npz, arrays)
         png = base / f"{s.id}.png"

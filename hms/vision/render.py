@@ -26,6 +26,9 @@ from hms.objects.library import ObjectLibrary
 from hms.world.containers import ContainerModel, ShelfGeometry, bay_parts, build_shelf_bay
 
 NEAR, FAR = (0.05, 6.0)  # clipping planes, m
+#: the close-up camera's eye from the object's position (the authors' ``set_camera_point_at``:
+#: 0.3 m in front of it, the camera looking along +y, and 0.1 m above), for ``render.crops: closeup``
+CLOSEUP_OFFSET = (0.0, -0.3, 0.1)
 
 
 @dataclass(frozen=True)
@@ -375,6 +378,42 @@ class ShelfRenderer:
             depth = np.where(mask, linear_depth(zbuf), np.inf).astype(np.float32)[y0:y1, x0:x1]
             layers.objects[oid] = ObjectLayer(int(wy + y0), int(wx + x0), rgb[y0:y1, x0:x1].copy(), depth)
         return layers
+
+    def closeups(self, geom: ShelfGeometry, colours: ContainerModel | None, objects, library: ObjectLibrary,
+                 width: int, height: int, fov: float, size: int, scale: float) -> dict[str, np.ndarray]:
+        """``render.crops: closeup``: per object of ``objects`` (as :meth:`render_layers`), the
+        scene (bay and every object) seen by a camera at ``CLOSEUP_OFFSET`` from the object and
+        aimed at it, cut as the square ``scale`` times the larger side of the object's mask there
+        and resized to ``size``; an object the close camera does not see gets none."""
+        from hms.vision.observe import square_crop
+
+        c = self.client
+        c.resetSimulation()
+        build_shelf_bay(self.p, geom, colours, client=c._client, visual=True)
+        bodies = {oid: self._add_object(library, mid, sc, pos, orn) for oid, mid, sc, pos, orn in objects}
+        out = {}
+        for oid, mid, sc, pos, orn in objects:
+            eye = tuple(float(p + d) for p, d in zip(pos, CLOSEUP_OFFSET))
+            cam = Camera(width, height, fov, eye, tuple(float(v) for v in pos))
+            window = self._window(cam, library, mid, sc, pos, orn)
+            if window is None:
+                continue
+            x0, y0, w, h = window  # widened to the square crop's side, within the frame
+            side = int(np.ceil(scale * max(w, h))) + 2
+            cx, cy = x0 + w / 2, y0 + h / 2
+            x0, y0 = max(0, int(cx - side / 2)), max(0, int(cy - side / 2))
+            x1, y1 = min(width, int(cx + side / 2) + 1), min(height, int(cy + side / 2) + 1)
+            window = (x0, y0, x1 - x0, y1 - y0) if self.windowed else None
+            rgb, _, seg = self._shoot(cam, segmentation=True, window=window)
+            mask = seg == bodies[oid]
+            if not mask.any():
+                continue
+            ys, xs = np.nonzero(mask)
+            H, W = mask.shape
+            bbox = ((xs.min() + xs.max() + 1) / 2 / W, (ys.min() + ys.max() + 1) / 2 / H,
+                    (xs.max() + 1 - xs.min()) / W, (ys.max() + 1 - ys.min()) / H)
+            out[oid] = square_crop(rgb, bbox, size, scale)
+        return out
 
     def count_alone(self, geom: ShelfGeometry, library: ObjectLibrary, cam: Camera, obj) -> int:
         """Pixels of one object rendered alone (fresh world): the slow way, for the benchmark."""
