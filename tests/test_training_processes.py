@@ -54,7 +54,7 @@ def test_a_process_that_dies_is_named():
 
 def _digests(folder) -> dict[str, str]:
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir())
-            if p.suffix in (".json", ".pt", ".npz") and not p.name.endswith(".stats.json")}
+            if p.suffix in (".json", ".pt", ".npz", ".npy") and not p.name.endswith(".stats.json")}
 
 
 def test_one_process_at_a_time_gives_the_bytes_of_two(ci_run, ci_profile, runs_dir, tmp_path, monkeypatch):
@@ -81,6 +81,27 @@ def test_one_process_at_a_time_gives_the_bytes_of_two(ci_run, ci_profile, runs_d
     assert {k[: -len(".json")] for k in mine if k.endswith(".json") and not k.endswith(".files.json")} == set(names)
     mine, theirs = _digests(runs / "ci" / "features"), _digests(runs_dir / "ci" / "features")
     assert mine and all(mine[k] == theirs[k] for k in mine), [k for k in mine if mine[k] != theirs[k]]
+    assert "crops_train.npy" in mine and "crops_test.npy" in mine
+
+
+def test_a_models_own_seed_trains_it_beside_the_profiles_seed(ci_run, ci_profile, runs_dir, tmp_path, monkeypatch):
+    """``training.models.<name>.seed``: the profile's seed again gives the profile's weights; another
+    seed other weights, from the same data in the same run."""
+    from hms.learning.stage import train_profile_models
+    from tests.conftest import copy_tree
+
+    runs = tmp_path / "runs"
+    for part in ("dataset", "renders", "objects"):
+        copy_tree(runs_dir / "ci" / part, runs / "ci" / part)
+    monkeypatch.setenv("HMS_RUNS", str(runs))
+    t = ci_profile.training
+    spec = t.models["hms_no_object_image"]
+    models = {"same": spec.model_copy(update={"seed": t.seed}), "other": spec.model_copy(update={"seed": t.seed + 1})}
+    seeded = ci_profile.model_copy(update={"training": t.model_copy(update={"models": models})})
+    records = {r.name: r for r in train_profile_models(seeded)}
+    mine, theirs = _digests(runs / "ci" / "models"), _digests(runs_dir / "ci" / "models")
+    assert mine["same.pt"] == theirs["hms_no_object_image.pt"] and mine["other.pt"] != mine["same.pt"]
+    assert records["other"].training["seed"] == t.seed + 1 and records["same"].training["seed"] == t.seed
 
 
 def test_the_stage_process_trains_no_model(ci_run, ci_profile):

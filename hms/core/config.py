@@ -234,6 +234,9 @@ class ModelSpec(_Strict):
     #: the target's text the model reads in training and both tables: description (the paper's
     #: task) or category (beyond the paper: the target named by its category, e.g. "canned_food")
     target_text: str = "description"
+    #: this model's training seed (null: training.seed), so that several seeds of one model train
+    #: side by side in one run, on the same data
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] | None = None
 
 
 def _default_models() -> dict[str, ModelSpec]:
@@ -345,7 +348,7 @@ LATER_OPTIONS = {
     "search": {"thresholds": "per_episode"},
 }
 #: the same for each model of ``training.models``
-MODEL_TARGET_TEXT_DEFAULT = "description"
+LATER_MODEL_OPTIONS = {"target_text": "description", "seed": None}
 
 
 class Profile(_Strict):
@@ -426,8 +429,9 @@ class Profile(_Strict):
                 if data[section].get(key) == default:
                     del data[section][key]
         for spec in data["training"]["models"].values():
-            if spec.get("target_text") == MODEL_TARGET_TEXT_DEFAULT:
-                del spec["target_text"]
+            for key, default in LATER_MODEL_OPTIONS.items():
+                if spec.get(key) == default:
+                    del spec[key]
         # how many models a render process keeps loaded changes only speed; whether it keeps any
         # changes a few pixels (the scale goes into the view matrix): only that is digested
         data["render"]["cached_models"] = data["render"]["cached_models"] > 0

@@ -139,11 +139,16 @@ def _read_model(profile: Profile, name: str, digest: str | None = None) -> Model
         raise ValueError(f"{rec_path} is corrupt (not a model record: {e}); rerun trained_models") from None
 
 
-def _train_config(profile: Profile):
+def _train_config(profile: Profile, model: str | None = None):
+    """The schedule; for ``model``, with its own seed when its spec sets one (``training.models.
+    <name>.seed``: seeds of one model side by side in one run, on the same data)."""
     from hms.learning.config import train_preset
 
     t = profile.training
-    return train_preset(t.schedule, seed=t.seed, device=t.device, threads=t.threads or None)
+    seed = t.seed
+    if model is not None and profile.training.models[model].seed is not None:
+        seed = profile.training.models[model].seed
+    return train_preset(t.schedule, seed=seed, device=t.device, threads=t.threads or None)
 
 
 def feature_caches(profile: Profile) -> list[Path]:
@@ -207,7 +212,8 @@ def train_profile_models(profile: Profile, progress: TrainProgress | None = None
     for name, spec in profile.training.models.items():
         config = model_config_of(spec)
         try:
-            old = _read_model(profile, name, model_digest(config.to_dict(), tc.to_dict(), info.fingerprint))
+            old = _read_model(profile, name, model_digest(config.to_dict(), _train_config(profile, name).to_dict(),
+                                                          info.fingerprint))
         except (ValueError, FileNotFoundError):
             old = None  # missing, damaged or made from other inputs: train it (again)
         if old is None:
@@ -273,7 +279,7 @@ def _model_task(profile: Profile, task: tuple[str, bool], emit) -> ModelRecord |
     from hms.learning.train import prepare_data, torch_threads, train_model
 
     name, train = task
-    tc = _train_config(profile)
+    tc = _train_config(profile, name)
     config = model_config_of(profile.training.models[name])
     data_dir = dataset_dir(profile)
     info = dataset_info(data_dir)
@@ -308,7 +314,7 @@ def check_models(profile: Profile) -> tuple[list[str], dict]:
     problems, files = [], 0
     for name, spec in profile.training.models.items():
         rec_path, _ = model_paths(profile, name)
-        digest = model_digest(model_config_of(spec).to_dict(), tc.to_dict(), info.fingerprint)
+        digest = model_digest(model_config_of(spec).to_dict(), _train_config(profile, name).to_dict(), info.fingerprint)
         problems += [f"{p}: {hint}" for p in verify_record(rec_path, digest)]
         files += len(record_files(rec_path))
     needed = {c for spec in profile.training.models.values() for c in model_caches(profile, model_config_of(spec))}
