@@ -214,8 +214,9 @@ def render_house(house: House, library, profile: Profile, renderer: ShelfRendere
         shelf_crops = {i: square_crop(rgb, obs[i].bbox, r.crop_size, r.crop_scale) for i in crop_ids}
         arrays = layers_to_arrays(layers)
         if r.crops == "closeup":  # every object's close-up; a detected one the close camera misses keeps its shelf crop
-            closeups = renderer.closeups(shelf_geometry(s), container_model(profile, c), shelf_objects(s), library,
-                                         r.width, r.height, r.fov, r.crop_size, r.crop_scale)
+            views = renderer.closeup_views(shelf_geometry(s), container_model(profile, c), shelf_objects(s), library,
+                                           r.width, r.height, r.fov, r.crop_scale)
+            closeups = {i: square_crop(image, box, r.crop_size, r.crop_scale) for i, (image, box) in views.items()}
             stats["closeup_missing"] = stats.get("closeup_missing", 0) + sum(i not in closeups for i in crop_ids)
             shelf_crops = {i: closeups.get(i, shelf_crops[i]) for i in crop_ids}
             ids = [o.id for o in s.objects if o.id in closeups]

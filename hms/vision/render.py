@@ -379,14 +379,14 @@ class ShelfRenderer:
             layers.objects[oid] = ObjectLayer(int(wy + y0), int(wx + x0), rgb[y0:y1, x0:x1].copy(), depth)
         return layers
 
-    def closeups(self, geom: ShelfGeometry, colours: ContainerModel | None, objects, library: ObjectLibrary,
-                 width: int, height: int, fov: float, size: int, scale: float) -> dict[str, np.ndarray]:
+    def closeup_views(self, geom: ShelfGeometry, colours: ContainerModel | None, objects, library: ObjectLibrary,
+                      width: int, height: int, fov: float, scale: float) -> dict[str, tuple[np.ndarray, tuple]]:
         """``render.crops: closeup``: per object of ``objects`` (as :meth:`render_layers`), the
         scene (bay and every object) seen by a camera at ``CLOSEUP_OFFSET`` from the object and
-        aimed at it, cut as the square ``scale`` times the larger side of the object's mask there
-        and resized to ``size``; an object the close camera does not see gets none."""
-        from hms.vision.observe import square_crop
-
+        aimed at it: the RGB of the window around it (wide enough for a square ``scale`` times its
+        size) and the box of its mask there (normalised cx, cy, w, h), for the crop to be cut as
+        the shelf's are (:func:`hms.vision.observe.square_crop`). An object the close camera does
+        not see gets none."""
         c = self.client
         c.resetSimulation()
         build_shelf_bay(self.p, geom, colours, client=c._client, visual=True)
@@ -410,9 +410,8 @@ class ShelfRenderer:
                 continue
             ys, xs = np.nonzero(mask)
             H, W = mask.shape
-            bbox = ((xs.min() + xs.max() + 1) / 2 / W, (ys.min() + ys.max() + 1) / 2 / H,
-                    (xs.max() + 1 - xs.min()) / W, (ys.max() + 1 - ys.min()) / H)
-            out[oid] = square_crop(rgb, bbox, size, scale)
+            out[oid] = (rgb, ((xs.min() + xs.max() + 1) / 2 / W, (ys.min() + ys.max() + 1) / 2 / H,
+                              (xs.max() + 1 - xs.min()) / W, (ys.max() + 1 - ys.min()) / H))
         return out
 
     def count_alone(self, geom: ShelfGeometry, library: ObjectLibrary, cam: Camera, obj) -> int:
