@@ -309,7 +309,6 @@ def check_models(profile: Profile) -> tuple[list[str], dict]:
     from hms.learning.data import dataset_info
 
     hint = f"rerun trained_models (hms run --profile {profile.name} --select trained_models) to regenerate it"
-    tc = _train_config(profile)
     info = dataset_info(dataset_dir(profile))
     problems, files = [], 0
     for name, spec in profile.training.models.items():
