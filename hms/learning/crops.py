@@ -46,10 +46,7 @@ def detected_ids(shelf: Shelf) -> list[str]:
 
 
 def _shelves(houses: list[House]):
-    for h in houses:
-        for r in h.rooms:
-            for c in r.containers:
-                yield from c.shelves
+    return (s for h in houses for _, s in h.shelves())
 
 
 def _write_store(path: Path, houses: list[House], dataset_dir: Path, digest: str,

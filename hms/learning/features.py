@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hms.learning.crops import detected_ids
 from hms.learning.data import layers_path, load_start_crops
 from hms.learning.text import SHELF_TEXT, TextVectors
 from hms.vision.observe import ShelfView, square_crop
@@ -118,7 +119,8 @@ def place_rows(house: House) -> tuple[list, dict[int, int]]:
 
 def _start_detections(shelf: Shelf, dataset_dir: Path | None, with_crops: bool) -> list[ObjectDetection]:
     """The detector's output at the start, as the dataset stores it (boxes; crops from the layer file)."""
-    dets = [ObjectDetection(o.id, tuple(o.bbox)) for o in shelf.objects if o.detected and o.bbox is not None]
+    objects = {o.id: o for o in shelf.objects}
+    dets = [ObjectDetection(i, tuple(objects[i].bbox)) for i in detected_ids(shelf)]
     if with_crops and dets:
         if dataset_dir is None:
             raise ValueError("featurise_house: crops need the dataset directory")
