@@ -17,12 +17,13 @@ def _text(vectors: dict[str, list[float]]) -> TextVectors:
 
 class _Obj:
     def __init__(self, description, category):
-        self.description, self.category = description, category
+        self.description, self.category, self.id = description, category, description
 
 
 class _House:
     def __init__(self, *objs):
         self._objs = [_Obj(d, c) for d, c in objs]
+        self.candidate_targets = [o.id for o in self._objs]
 
     def objects(self):
         return iter(self._objs)
@@ -40,6 +41,32 @@ def test_the_description_classifier_takes_the_nearest_category_centroid():
     assert clf.ranked(text["mug"]) == ["cups", "bowls"]
     acc = description_accuracy(clf, [("mug", "cups"), ("dish", "cups")], text)
     assert acc == {"encoder": "toy", "descriptions": 2, "top1": 0.5, "top3": 1.0}
+
+
+def test_the_description_classifier_never_reads_a_held_out_models_description(ci_run, ci_profile):
+    """The held-out models that the test targets are sit in training houses as well (never as
+    targets there): the classifier is fit on the training targets only, so relabelling every
+    other object of the training houses (the held-out models among them) changes nothing."""
+    import copy
+
+    from hms.dataset.stage import load_dataset
+    from hms.learning.ceilings import held_out_targets
+    from hms.learning.text import build_text_vectors
+
+    train, test = load_dataset(ci_profile, "train"), load_dataset(ci_profile, "test")
+    text = build_text_vectors(train + test, "glove", ci_profile.paths.features / "text_glove.npz")
+    held = {d for d, _ in held_out_targets(test)}
+    assert held & {o.description for h in train for o in h.objects()}, "the ci run has no held-out model in training houses"
+    clf = DescriptionClassifier.fit(train, text)
+    relabelled = copy.deepcopy(train)
+    for h in relabelled:
+        targets = set(h.candidate_targets or ())
+        for o in h.objects():
+            if o.id not in targets:
+                o.category = "not_a_target"
+    again = DescriptionClassifier.fit(relabelled, text)
+    assert again.categories == clf.categories and "not_a_target" not in clf.categories
+    np.testing.assert_array_equal(again.centroids, clf.centroids)
 
 
 def _ci_splits(ci_profile):

@@ -125,6 +125,8 @@ PROFILE_CASES = {
                                  r"generation\.category_once_per_house: Input should be a valid boolean"),
     "unknown_target_text": (_set("training", models={"m": {"target_text": "name"}}),
                             r"training\.models\.m\.target_text: unknown value 'name'; expected one of description, category"),
+    "text_scale_out_of_range": (_set("training", models={"m": {"text_scale": 0}}),
+                                r"training\.models\.m\.text_scale: Input should be greater than or equal to 0\.01"),
     "unknown_stackable_category": (_set("generation", stackable_categories=["unicorns"]),
                                    r"generation\.stackable_categories: unknown .*\['unicorns'\]; choose from .*board_games"),
     # several problems: still one line, every key named

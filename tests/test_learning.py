@@ -266,6 +266,67 @@ def test_training_is_an_mlflow_run(data, tmp_path):
     assert r.table1.container.graphs == len(data.test)
 
 
+def test_a_target_named_by_its_inferred_category_reads_what_the_classifier_reads(dataset_dir, tmp_path):
+    """``model.target_text: inferred_category`` (beyond the paper): each target's text is the
+    vector of the category the training targets' description classifier reads in its description,
+    in training and test graphs alike; the classifier gets some held-out targets wrong, so the
+    test graphs differ from those named by the true category; without a classifier it is refused."""
+    from hms.learning.ceilings import DescriptionClassifier, category_reader
+    from hms.learning.features import featurise_split, target_name
+
+    train, test = load_split(dataset_dir, "train"), load_split(dataset_dir, "test")
+    text = build_text_vectors(train + test, "glove", None)
+    read = category_reader(DescriptionClassifier.fit(train, text), text)
+    wrong = 0
+    for houses in (train, test):
+        inferred = featurise_split(houses, text, None, with_crops=False, target_text="inferred_category",
+                                   read_category=read)
+        for h, g in zip(houses, inferred):
+            objects = {o.id: o for o in h.objects()}
+            for t, info in g.targets.items():
+                np.testing.assert_array_equal(info.text, text[read(objects[t].description)])
+                wrong += read(objects[t].description) != objects[t].category
+    assert wrong > 0, "the classifier reads every ci target right: the test could not tell inferred from given"
+    prepared = prepare_data(dataset_dir, ModelConfig(variant="no_object_image", target_text="inferred_category"), tmp_path)
+    for houses, graphs in ((train, prepared.train), (test, prepared.test)):
+        for h, g in zip(houses, graphs):
+            objects = {o.id: o for o in h.objects()}
+            for t, info in g.targets.items():
+                np.testing.assert_array_equal(info.text, text[read(objects[t].description)])
+    with pytest.raises(ValueError, match="needs the description classifier"):
+        target_name(next(test[0].objects()), "inferred_category")
+    assert ModelConfig(target_text="inferred_category").validate().to_dict()["target_text"] == "inferred_category"
+
+
+def test_text_scale_multiplies_every_text_vector_the_model_reads_and_nothing_else(data):
+    """``model.text_scale`` (beyond the paper, the MiniLM experiment): a model at scale s gives
+    exactly the logits of the same weights at scale 1 fed the batch with every text vector (the
+    places' labels, the objects' labels, the targets) times s, and the volumes, boxes and crops
+    unchanged. A config stores the key only when it is not 1, and a bad value is refused."""
+    from dataclasses import replace as dc_replace
+
+    samples = [full_graph(g, i, g.target) for i, g in enumerate(data.test)]
+    for variant in ("hms", "no_object_image"):
+        torch.manual_seed(0)
+        plain = HMSModel(ModelConfig(variant=variant)).eval()
+        scaled = HMSModel(ModelConfig(variant=variant, text_scale=7.0)).eval()
+        scaled.load_state_dict(plain.state_dict())
+        b = collate(data.test, samples, plain.crops)
+        T = plain.config.text_dim
+        by_hand = dc_replace(b, target_text=b.target_text * 7, obj_text=b.obj_text * 7,
+                             place_x=torch.cat([b.place_x[:, :T] * 7, b.place_x[:, T:]], 1))
+        with torch.no_grad():
+            got, want, unscaled = scaled(b), plain(by_hand), plain(b)
+        torch.testing.assert_close(got.place_logits, want.place_logits)
+        torch.testing.assert_close(got.obj_logits, want.obj_logits)
+        assert not torch.allclose(got.place_logits, unscaled.place_logits), variant
+    assert "text_scale" not in ModelConfig().to_dict()
+    assert ModelConfig(text_scale=10.0).validate().to_dict()["text_scale"] == 10.0
+    for bad in (0.0, 1000.0, True, "10"):
+        with pytest.raises(ValueError, match="model.text_scale"):
+            ModelConfig(text_scale=bad).validate()
+
+
 # --- checkpoints ------------------------------------------------------------------------------
 
 def test_checkpoint_round_trip_and_refusals(data, tmp_path):

@@ -5,6 +5,7 @@ into :class:`hms.search.env.HouseData`'s cache: no rendering, no dataset."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import lru_cache
 
 import numpy as np
@@ -132,7 +133,9 @@ def resources(data: HouseData, models: dict | None = None) -> Resources:
     from hms.learning.ceilings import DescriptionClassifier
 
     text = _text(data)
-    return Resources(text, _priors(), dict(models or {}), DescriptionClassifier.fit([data.house], text["glove"]))
+    # fitted as on a training house whose every object is a candidate target
+    as_training = replace(data.house, candidate_targets=[o.id for o in data.house.objects()])
+    return Resources(text, _priors(), dict(models or {}), {"glove": DescriptionClassifier.fit([as_training], text["glove"])})
 
 
 class Scripted(EpisodePolicies):
@@ -281,13 +284,13 @@ def test_most_likely_inferred_scores_the_category_its_classifier_reads(house):
     res = resources(house)
     true = house.target.category
     given = EpisodePolicies("most_likely", "oracle", env, res, np.random.default_rng(0))._fixed
-    assert res.classifier.predict(res.text["glove"][house.target.description]) == true
+    assert res.classifiers["glove"].predict(res.text["glove"][house.target.description]) == true
     assert EpisodePolicies("most_likely_inferred", "oracle", env, res, np.random.default_rng(0))._fixed == given
     from hms.learning.baselines import most_likely_tables
 
     rooms, labels = most_likely_tables(_priors())
     other = next(c for c in sorted(rooms) if (rooms[c], labels[c]) != (rooms[true], labels[true]))
-    res.classifier = DescriptionClassifier("glove", (other,), np.ones((1, 50)) / np.sqrt(50))
+    res.classifiers["glove"] = DescriptionClassifier("glove", (other,), np.ones((1, 50)) / np.sqrt(50))
     wrong = EpisodePolicies("most_likely_inferred", "oracle", env, res, np.random.default_rng(0))._fixed
     house.target.category, saved = other, true
     try:
@@ -295,7 +298,7 @@ def test_most_likely_inferred_scores_the_category_its_classifier_reads(house):
     finally:
         house.target.category = saved
     assert wrong != given
-    res.classifier = None
+    res.classifiers = {}
     with pytest.raises(ValueError, match="needs the description classifier"):
         EpisodePolicies("most_likely_inferred", "oracle", env, res, np.random.default_rng(0))
 
@@ -776,6 +779,40 @@ def test_a_model_that_reads_the_category_is_given_the_category_in_the_search(hou
                                   np.random.default_rng(0))
             scores[name] = [pol.place_score(k) for k in house.keys]
     assert scores["description"] != scores["category"]
+
+
+def test_a_model_that_reads_the_inferred_category_is_given_what_the_classifier_reads(house, tiny_models):
+    """``target_text: inferred_category``: the search names the target by the category the
+    description classifier reads in its description. The classifier fitted on the house reads
+    the true category, so the scores are those of the same weights named by the category; a
+    classifier that reads another category gives other scores; none at all is refused."""
+    import torch
+
+    from hms.learning.ceilings import DescriptionClassifier
+    from hms.learning.config import ModelConfig
+    from hms.learning.model import HMSModel
+
+    named = tiny_models["hms"]
+    models = {t: HMSModel(ModelConfig(target_text=t), pretrained=False).eval() for t in ("category", "inferred_category")}
+    for m in models.values():
+        m.load_state_dict(named.state_dict())
+
+    def scores(model, res):
+        with torch.no_grad():
+            pol = EpisodePolicies("hms", "hms", SearchEnv(house), res, np.random.default_rng(0))
+            return [pol.place_score(k) for k in house.keys]
+
+    by_category = scores(models["category"], resources(house, {"hms": models["category"]}))
+    res = resources(house, {"hms": models["inferred_category"]})
+    assert res.classifiers["glove"].predict(res.text["glove"][house.target.description]) == house.target.category
+    assert scores(models["inferred_category"], res) == by_category
+    assert scores(named, resources(house, {"hms": named})) != by_category
+    other = sorted({o.category for o in house.house.objects()} - {house.target.category})[0]
+    res.classifiers["glove"] = DescriptionClassifier("glove", (other,), np.ones((1, 50)) / np.sqrt(50))
+    assert scores(models["inferred_category"], res) != by_category
+    res.classifiers = {}
+    with pytest.raises(ValueError, match="inferred_category needs the glove description classifier"):
+        scores(models["inferred_category"], res)
 
 
 def test_thresholds_carried_from_an_earlier_episode_are_where_the_search_starts(house):

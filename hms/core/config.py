@@ -232,11 +232,16 @@ class ModelSpec(_Strict):
     #: pretrained backbone fixed, its crop features computed once and cached
     frozen_backbone: bool = False
     #: the target's text the model reads in training and both tables: description (the paper's
-    #: task) or category (beyond the paper: the target named by its category, e.g. "canned_food")
+    #: task), category (beyond the paper: the target named by its category, e.g. "canned_food"),
+    #: or inferred_category (beyond the paper: the category a text classifier of the training
+    #: targets' descriptions reads in the description)
     target_text: str = "description"
     #: this model's training seed (null: training.seed), so that several seeds of one model train
     #: side by side in one run, on the same data
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] | None = None
+    #: every text vector the model reads is multiplied by this before its embed nets (1: the
+    #: paper's); for a sentence encoder's unit vectors (docs/RESULTS.md, "The MiniLM anomaly")
+    text_scale: Annotated[float, Field(ge=0.01, le=100)] = 1.0
 
 
 def _default_models() -> dict[str, ModelSpec]:
@@ -348,7 +353,7 @@ LATER_OPTIONS = {
     "search": {"thresholds": "per_episode"},
 }
 #: the same for each model of ``training.models``
-LATER_MODEL_OPTIONS = {"target_text": "description", "seed": None}
+LATER_MODEL_OPTIONS = {"target_text": "description", "seed": None, "text_scale": 1.0}
 
 
 class Profile(_Strict):

@@ -24,8 +24,9 @@ graphs' sampled objects, backing off to coarser descriptions where a cell has fe
 
 With the category **given**, the ceiling is the data's own ambiguity: what no reader of the
 description could remove. With the category **inferred** from the description by a text
-classifier trained on the training models' descriptions (:class:`DescriptionClassifier`: the
-category whose mean description vector is nearest in cosine), the difference is what reading
+classifier trained on the training targets' descriptions (:class:`DescriptionClassifier`: the
+category whose mean description vector is nearest in cosine; the held-out test targets are
+text it has not seen), the difference is what reading
 the description costs. ``most_likely`` given the inferred category is the fair version of the
 authors' baseline, which is handed the true category.
 """
@@ -61,8 +62,13 @@ def _unit(v: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class DescriptionClassifier:
     """Description -> category: the category whose mean (unit) description vector over the
-    training models is nearest in cosine. Each distinct description counts once, however many
-    houses hold its model."""
+    training targets is nearest in cosine. Each distinct description counts once, however many
+    houses hold its model.
+
+    It is fit on the descriptions HMS learns to read: each training house's candidate targets
+    (models not held out). A held-out model appears in training houses too, but never as a
+    target there, so its description is not among them: the classifier reads the test targets
+    as unseen text, as HMS does."""
 
     encoder: str
     categories: tuple[str, ...]
@@ -72,8 +78,10 @@ class DescriptionClassifier:
     def fit(cls, houses: list[House], text: TextVectors) -> "DescriptionClassifier":
         by_category: dict[str, dict[str, np.ndarray]] = defaultdict(dict)
         for h in houses:
+            targets = set(h.candidate_targets or ())
             for o in h.objects():
-                by_category[o.category][o.description] = text[o.description]
+                if o.id in targets:
+                    by_category[o.category][o.description] = text[o.description]
         categories = tuple(sorted(by_category))
         centroids = np.stack([_unit(np.stack([by_category[c][d] for d in sorted(by_category[c])]).astype(np.float64))
                               .mean(axis=0) for c in categories])
@@ -231,6 +239,17 @@ class ObjectCeiling:
         return [np.array([self.score(self.describer.describe(graphs[s.graph], int(i)),
                                      category_of(houses[s.graph], s.target)) for i in s.objects], dtype=np.float64)
                 for s in samples]
+
+
+def category_reader(classifier: DescriptionClassifier, text: TextVectors):
+    """description -> the category ``classifier`` reads in it (``target_text: inferred_category``)."""
+    cache: dict[str, str] = {}
+
+    def read(description: str) -> str:
+        if description not in cache:
+            cache[description] = classifier.predict(text[description])
+        return cache[description]
+    return read
 
 
 def inferred_category(classifier: DescriptionClassifier, text: TextVectors):

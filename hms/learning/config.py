@@ -21,9 +21,11 @@ BACKBONES = ("small", "resnet18", "efficientnet_lite0")
 #: backbones whose ImageNet weights ship in an installed package (frozen mode needs them)
 PRETRAINED_BACKBONES = ("efficientnet_lite0",)
 DEVICES = ("cpu", "cuda")
-#: how the target is named to the model: its description (the paper's task), or its category
-#: (a bound beyond the paper: what reading the description costs, measured on HMS itself)
-TARGET_TEXTS = ("description", "category")
+#: how the target is named to the model: its description (the paper's task); its category (a
+#: bound beyond the paper: what reading the description costs, measured on HMS itself); or the
+#: category the description implies, read by the training targets' nearest-centroid text
+#: classifier (beyond the paper: a text pathway that names the category, then HMS)
+TARGET_TEXTS = ("description", "category", "inferred_category")
 
 
 def _one_of(key: str, value, allowed: tuple) -> None:
@@ -47,6 +49,10 @@ class ModelConfig:
     head_dropout: float = 0.1  # the paper's head: Dropout-Linear-ReLU-Dropout-Linear
     #: the target's text the model reads, in training and both tables (TARGET_TEXTS)
     target_text: str = "description"
+    #: every text vector the model reads (labels, the target) is multiplied by this before the
+    #: embed nets: 1 is the paper's; a unit-length 384-d sentence vector has components about
+    #: ten times smaller than GloVe's (docs/RESULTS.md, "The MiniLM anomaly")
+    text_scale: float = 1.0
 
     def validate(self) -> "ModelConfig":
         _one_of("model.variant", self.variant, VARIANTS)
@@ -64,6 +70,9 @@ class ModelConfig:
                 raise ConfigError(f"model.{key}: expected a positive integer, got {v!r}")
         if self.image_size < 16:
             raise ConfigError(f"model.image_size: at least 16 px, got {self.image_size}")
+        if isinstance(self.text_scale, bool) or not isinstance(self.text_scale, (int, float)) \
+                or not 0.01 <= self.text_scale <= 100:
+            raise ConfigError(f"model.text_scale: expected a number from 0.01 to 100, got {self.text_scale!r}")
         if not 0.0 <= self.head_dropout < 1.0:
             raise ConfigError(f"model.head_dropout: expected 0 <= p < 1, got {self.head_dropout!r}")
         return self
@@ -81,11 +90,13 @@ class ModelConfig:
         return self.variant != "no_message_passing"
 
     def to_dict(self) -> dict:
-        """Every field, but ``target_text`` only when it is not the paper's: the records and
-        checkpoints of models made before the option existed keep their digest."""
+        """Every field, but ``target_text`` and ``text_scale`` only when they are not the paper's:
+        the records and checkpoints of models made before the options existed keep their digest."""
         d = asdict(self)
         if d["target_text"] == "description":
             del d["target_text"]
+        if d["text_scale"] == 1.0:
+            del d["text_scale"]
         return d
 
     @staticmethod
@@ -159,4 +170,5 @@ def train_preset(name: str, **overrides) -> TrainConfig:
 def model_config_of(spec) -> ModelConfig:
     """The ModelConfig of a profile's ``training.models`` entry (hms.core.config.ModelSpec), validated."""
     return ModelConfig(variant=spec.variant, text_encoder=spec.text_encoder, backbone=spec.backbone,
-                       frozen_backbone=spec.frozen_backbone, target_text=spec.target_text).validate()
+                       frozen_backbone=spec.frozen_backbone, target_text=spec.target_text,
+                       text_scale=float(spec.text_scale)).validate()

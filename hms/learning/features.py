@@ -130,26 +130,33 @@ def _start_detections(shelf: Shelf, dataset_dir: Path | None, with_crops: bool) 
     return dets
 
 
-def target_name(o: ObjectInstance, target_text: str = "description") -> str:
-    """The text a model reads for target ``o``: its description, or (``target_text="category"``,
-    a bound beyond the paper) its category."""
+def target_name(o: ObjectInstance, target_text: str = "description", read_category=None) -> str:
+    """The text a model reads for target ``o``: its description (the paper's task); its category
+    (``target_text="category"``, a bound beyond the paper); or the category its description
+    implies (``"inferred_category"``, beyond the paper: ``read_category(description)``, the
+    training targets' nearest-centroid classifier, :class:`hms.learning.ceilings.DescriptionClassifier`)."""
     if target_text == "description":
         return o.description
     if target_text == "category":
         return o.category
-    raise ValueError(f"target_text must be description or category, not {target_text!r}")
+    if target_text == "inferred_category":
+        if read_category is None:
+            raise ValueError("target_text inferred_category needs the description classifier (read_category)")
+        return read_category(o.description)
+    raise ValueError(f"target_text must be description, category or inferred_category, not {target_text!r}")
 
 
 def featurise_house(house: House, text: TextVectors, dataset_dir: Path | None = None, with_crops: bool = True,
                     observed: dict[str, list[ObjectDetection]] | None = None,
-                    targets: list[str] | None = None, target_text: str = "description") -> GraphFeatures:
+                    targets: list[str] | None = None, target_text: str = "description",
+                    read_category=None) -> GraphFeatures:
     """Featurise ``house`` once.
 
     ``with_crops`` reads each detected object's start crop from the shelf's layer file under
     ``dataset_dir`` (not needed by the no-image variants). ``observed`` replaces, per shelf id,
     the start's detections (ids, boxes, crops): the search's view after removals. ``targets`` are
     the objects to describe as possible targets (default: the test target and the training
-    candidates), each by :func:`target_name` (``target_text``)."""
+    candidates), each by :func:`target_name` (``target_text``, ``read_category``)."""
     places, index = place_rows(house)
     obj_ids, obj_shelf, obj_labels, obj_bbox, crops = [], [], [], [], []
     path: dict[str, tuple[int, int, int]] = {}  # every object (detected or not) -> its places
@@ -194,21 +201,22 @@ def featurise_house(house: House, text: TextVectors, dataset_dir: Path | None = 
         targets = ([house.target] if house.target else []) + list(house.candidate_targets or [])
     for t in dict.fromkeys(targets):
         occluders = [obj_index[o] for o in (objects[t].occluders or []) if o in obj_index]
-        g.targets[t] = TargetInfo(path[t], np.array(occluders, dtype=np.int64), text[target_name(objects[t], target_text)])
+        g.targets[t] = TargetInfo(path[t], np.array(occluders, dtype=np.int64), text[target_name(objects[t], target_text, read_category)])
     return g
 
 
 def featurise_split(houses: list[House], text: TextVectors, dataset_dir: Path | None,
                     with_crops: bool = True, crops: np.ndarray | None = None,
-                    target_text: str = "description") -> list[GraphFeatures]:
+                    target_text: str = "description", read_category=None) -> list[GraphFeatures]:
     """Every house of a split featurised. ``crops``: the split's crop store
     (:func:`hms.learning.crops.start_crops`), whose rows each graph then views instead of holding
     a copy read from the layer files."""
     if crops is None:
-        return [featurise_house(h, text, dataset_dir, with_crops, target_text=target_text) for h in houses]
+        return [featurise_house(h, text, dataset_dir, with_crops, target_text=target_text, read_category=read_category)
+                for h in houses]
     out, k = [], 0
     for h in houses:
-        g = featurise_house(h, text, None, with_crops=False, target_text=target_text)
+        g = featurise_house(h, text, None, with_crops=False, target_text=target_text, read_category=read_category)
         if g.n_objects:
             g.obj_crop = crops[k : k + g.n_objects]  # a view of the mapped file, not a copy
         k += g.n_objects

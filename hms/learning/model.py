@@ -4,7 +4,8 @@ Read top to bottom:
 
 1. Embed every node to D = 100 (two FC+ReLU layers): places (rooms, containers, shelves) from
    label vector ++ volume, objects from their features (which depend on the variant, see
-   :meth:`HMSModel.object_inputs`), the target from its description vector.
+   :meth:`HMSModel.object_inputs`), the target from its description vector. Every text vector is
+   first multiplied by ``config.text_scale`` (1, the paper's, unless a profile says otherwise).
 2. Pass messages one level at a time, rooms -> containers -> shelves -> objects. At each level
    every child gets a message from its parent, ``edge(parent, child)`` (an FC+ReLU net on the
    concatenation, 2D -> D -> D); the parent's final vector is ``0.5 * parent + 0.5 * mean of its
@@ -100,11 +101,23 @@ class HMSModel(nn.Module):
         if v == "context_vector":
             return torch.cat([b.obj_bbox, b.obj_target_sim.unsqueeze(1)], 1)
         if v == "no_object_image":
-            return torch.cat([b.obj_text, b.obj_bbox], 1)
+            return torch.cat([self.scaled(b.obj_text), b.obj_bbox], 1)
         crop = b.obj_codes if b.obj_codes is not None else self.crop_encoder(crops=b.obj_crops, features=b.obj_pooled)
         if v == "no_object_label":
             return torch.cat([b.obj_bbox, crop], 1)
-        return torch.cat([b.obj_text, b.obj_bbox, crop], 1)
+        return torch.cat([self.scaled(b.obj_text), b.obj_bbox, crop], 1)
+
+    def scaled(self, text: torch.Tensor) -> torch.Tensor:
+        """Text vectors times ``config.text_scale`` (1, the paper's: unchanged)."""
+        s = self.config.text_scale
+        return text if s == 1.0 else text * s
+
+    def place_inputs(self, b: GraphBatch) -> torch.Tensor:
+        """Each place's label vector (scaled) ++ its volume."""
+        if self.config.text_scale == 1.0:
+            return b.place_x
+        T = self.config.text_dim
+        return torch.cat([self.scaled(b.place_x[:, :T]), b.place_x[:, T:]], 1)
 
     # --- message passing: message, aggregate, update ------------------------------------------
 
@@ -119,8 +132,8 @@ class HMSModel(nn.Module):
         return torch.where(count.unsqueeze(1) > 0, 0.5 * parent + 0.5 * mean_message, parent)
 
     def forward(self, b: GraphBatch) -> Scores:
-        target = self.target_embed(b.target_text)  # (G, D)
-        place = self.place_embed(b.place_x)  # (P, D): starting vectors
+        target = self.target_embed(self.scaled(b.target_text))  # (G, D)
+        place = self.place_embed(self.place_inputs(b))  # (P, D): starting vectors
         obj = self.object_embed(self.object_inputs(b))  # (O, D)
         final = place  # the vectors the heads classify
         if self.config.uses_message_passing:

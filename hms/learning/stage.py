@@ -444,7 +444,10 @@ def _describe(model: dict) -> str:
     if model["variant"] not in ("no_object_image", "context_vector"):
         parts.append(model["backbone"] + (" frozen" if model["frozen_backbone"] else ""))
     if model.get("target_text", "description") != "description":
-        parts.append(f"target named by its {model['target_text']}")
+        parts.append("target named by the category its description implies (nearest centroid)"
+                     if model["target_text"] == "inferred_category" else f"target named by its {model['target_text']}")
+    if model.get("text_scale", 1.0) != 1.0:
+        parts.append(f"text vectors x{model['text_scale']:g}")
     return ", ".join(parts)
 
 

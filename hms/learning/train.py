@@ -154,11 +154,17 @@ def prepare_data(dataset_dir: Path, config: ModelConfig, cache_dir: Path | None 
         seconds["text"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         with_crops = config.uses_images
+        read_category = None
+        if config.target_text == "inferred_category":  # fit on the training targets' descriptions only
+            from hms.learning.ceilings import DescriptionClassifier, category_reader
+
+            read_category = category_reader(DescriptionClassifier.fit(train_h, text), text)
         splits = []
         for split, houses in (("train", train_h), ("test", test_h)):
             crops = start_crops(houses, split, dataset_dir, info.fingerprint, cache_dir,
                                 progress and (lambda d, t: progress(d, t, "crop store"))) if with_crops else None
-            splits.append(featurise_split(houses, text, dataset_dir, with_crops, crops, config.target_text))
+            splits.append(featurise_split(houses, text, dataset_dir, with_crops, crops, config.target_text,
+                                          read_category))
         data = PreparedData(dataset_dir, info, text, *splits, with_crops, seconds=seconds,
                             target_text=config.target_text)
         seconds["featurise"] = time.perf_counter() - t0

@@ -122,15 +122,18 @@ def search_shards(profile: Profile, verify_models: bool = True) -> list[Shard]:
         ckpts.append(p)
     k = profile.search.houses_per_shard
     priors = assets_dir() / profile.generation.priors_train
-    # most_likely_inferred reads the training houses' descriptions: the train split's shards carry
-    # their upstream's digests, so they change whenever those houses or the library do
+    # most_likely_inferred (and a model reading the inferred category) reads the training houses'
+    # descriptions: the train split's shards carry their upstream's digests, so they change
+    # whenever those houses or the library do
     train_descriptions = ()
-    if "most_likely_inferred" in plan.rows:
+    if _category_readers(profile):
         from hms.houses.plan import shard_path, shard_ranges
 
         train_descriptions = tuple(shard_path(profile, "dataset", "train", i)
                                    for i, _ in enumerate(shard_ranges(profile, "train")))
     digest = profile.digest("search", "detector", "render", "training")
+    if train_descriptions:  # the classifier reads the training targets only (not every object): rerun
+        digest += "|classifier=targets"
     if profile.search.thresholds == "carried":  # a chain per pair: each episode starts where the last ended
         files = tuple(test_dir / r["file"] for r in rows)
         return [Shard("search", "test", i, profile.paths.search / f"shard-{i:05d}.json",
@@ -162,14 +165,27 @@ def _resources(profile_ref: str, models: tuple[str, ...], encoders: tuple[str, .
     info = dataset_info(root / "dataset")
     text = {enc: cached_text_vectors(root / "features" / f"text_{enc}.npz", enc) for enc in encoders}
     loaded = {m: load_checkpoint(profile.paths.models / f"{m}.pt", expect_data=info).model for m in models}
-    classifier = None
-    if "most_likely_inferred" in plan_pairs(profile).rows:
+    classifiers = {}
+    readers = _category_readers(profile)
+    if readers:
         from hms.dataset.stage import load_dataset
         from hms.learning.ceilings import DescriptionClassifier
 
-        enc = POLICY_TEXT["most_likely_inferred"]
-        classifier = DescriptionClassifier.fit(load_dataset(profile, "train"), text[enc])
-    return Resources(text, load_priors(profile, "train"), loaded, classifier)
+        train = load_dataset(profile, "train")
+        classifiers = {enc: DescriptionClassifier.fit(train, text[enc]) for enc in readers}
+    return Resources(text, load_priors(profile, "train"), loaded, classifiers)
+
+
+def _category_readers(profile: Profile) -> list[str]:
+    """The text encoders whose description classifier the search reads: GloVe's for the
+    ``most_likely_inferred`` row, each ``target_text: inferred_category`` model's own."""
+    plan = plan_pairs(profile)
+    encoders = {POLICY_TEXT["most_likely_inferred"]} if "most_likely_inferred" in plan.rows else set()
+    for m in plan.models():
+        spec = profile.training.models.get(m)
+        if spec is not None and spec.target_text == "inferred_category":
+            encoders.add(spec.text_encoder)
+    return sorted(encoders)
 
 
 def _search_worker(shard: Shard) -> dict:

@@ -11,7 +11,7 @@ Container policies (Table II's rows):
   (:func:`hms.learning.baselines.most_likely_tables`); every shelf 1.0. The target's true
   category, as the authors' code hands it.
 - ``most_likely_inferred``: the same tables for the category a GloVe nearest-centroid
-  classifier of the training models' descriptions reads in the target's description
+  classifier of the training targets' descriptions reads in the target's description
   (:class:`hms.learning.ceilings.DescriptionClassifier`): what the agent could know.
 - ``hms`` or any trained model's name: the model's sigmoid scores on the graph observed so far
   (rooms, containers, shelves and the detections of the shelves looked at).
@@ -63,8 +63,9 @@ class Resources:
     text: dict[str, TextVectors]
     priors: Priors
     models: dict[str, HMSModel] = field(default_factory=dict)
-    #: description -> category, fitted on the training models' descriptions (``most_likely_inferred``)
-    classifier: DescriptionClassifier | None = None
+    #: per text encoder, description -> category, fitted on the training targets' descriptions
+    #: (``most_likely_inferred`` reads GloVe's; a model with ``target_text: inferred_category`` its own)
+    classifiers: dict[str, DescriptionClassifier] = field(default_factory=dict)
     _tables: tuple | None = None
 
     def most_likely(self):
@@ -78,8 +79,17 @@ class ModelScores:
     graph changes (``env.version``). Each detection's crop goes through the CNN once (its first
     crop is kept, :mod:`hms.search.env`), so a step costs the message passing, not the CNN."""
 
-    def __init__(self, model: HMSModel, text: TextVectors, env: SearchEnv) -> None:
+    def __init__(self, model: HMSModel, text: TextVectors, env: SearchEnv,
+                 classifier: DescriptionClassifier | None = None) -> None:
         self.model, self.text, self.env = model, text, env
+        self.read_category = None
+        if model.config.target_text == "inferred_category":
+            if classifier is None:
+                raise ValueError(f"a model with target_text inferred_category needs the {model.config.text_encoder} "
+                                 "description classifier (Resources.classifiers)")
+            from hms.learning.ceilings import category_reader
+
+            self.read_category = category_reader(classifier, text)
         self._version = -1
         self.place: dict[str, float] = {}
         self.objects: dict[str, float] = {}
@@ -92,7 +102,7 @@ class ModelScores:
             return
         target = env.house.target
         g = featurise_house(env.house, self.text, with_crops=False, observed=env.observed(), targets=[target],
-                            target_text=self.model.config.target_text)
+                            target_text=self.model.config.target_text, read_category=self.read_category)
         b = collate([g], [full_graph(g, 0, target)], crops="none")
         if self.model.crop_encoder is not None:
             new = [d for d in _detections(env) if d.id not in self._codes]
@@ -140,11 +150,11 @@ class EpisodePolicies:
             room_p, label_p = res.most_likely()
             if row == "most_likely":
                 cat = target.category  # the authors' baseline is handed the true category
-            elif res.classifier is None:
+            elif "glove" not in res.classifiers:
                 raise ValueError("container policy 'most_likely_inferred' needs the description classifier "
-                                 "(Resources.classifier)")
+                                 "(Resources.classifiers['glove'])")
             else:
-                cat = res.classifier.predict(res.text[res.classifier.encoder][target.description])
+                cat = res.classifiers["glove"].predict(res.text["glove"][target.description])
             for k in d.keys:
                 lvl = d.level[k]
                 room = d.label[k.split("/")[0]]
@@ -163,8 +173,9 @@ class EpisodePolicies:
 
     def _scores(self, name: str) -> ModelScores:
         if name not in self._models:
-            self._models[name] = ModelScores(self.res.models[name], self.res.text[self.res.models[name].config.text_encoder],
-                                             self.env)
+            enc = self.res.models[name].config.text_encoder
+            self._models[name] = ModelScores(self.res.models[name], self.res.text[enc], self.env,
+                                             self.res.classifiers.get(enc))
         m = self._models[name]
         m.refresh()
         return m
