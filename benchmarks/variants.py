@@ -5,12 +5,15 @@
 An *experiment* (``EXPERIMENTS``) is a base profile (``study`` or ``paper``) with its models
 replaced by the experiment's, each trained with several seeds side by side on the same data,
 and its search cut to the rows the experiment asks about. It runs as its own profile,
-``<base>_<experiment>`` (written to ``runs/study_profiles/``), with ``hms run``. The base run's
-generation (objects to dataset) is copied first when the experiment has none: the generation
+``<base>_<experiment>`` (written to ``runs/study_profiles/``), with ``hms run``. A finished run's
+generation (objects to dataset: ``runs/study_default``, the study's default setting, or
+``runs/paper``) is copied first when the experiment has none: the generation
 stages' digests do not depend on the models or the search, so ``hms run`` reuses them (it checks
 every shard's record and regenerates what does not match). The summary, per model, is Table I's
 container and object accuracy as the mean (min-max) of its seeds, and Table II's mean actions,
-printed and written to ``runs/<base>_<experiment>_summary.md``.
+printed and written to ``runs/<base>_<experiment>_summary.md``; with ``--train-split``, also each
+model scored the same way on the training split (the gap to the test split is what does not
+carry over to the held-out descriptions).
 
 Experiments:
 
@@ -22,13 +25,22 @@ Experiments:
   no-image ablation (the text pathway without crops) with GloVe, and with MiniLM times 1, 4 (GloVe's
   mean vector length, 4.1) and 10 (GloVe's per-dimension spread); full HMS with MiniLM times 1 and
   10. If the scale is the cause, accuracy rises with it to GloVe's or beyond; if it is the
-  dimension or the encoder, it does not move.
+  dimension or the encoder, it does not move. With ``--train-split``, each model on the training
+  split too: the gap is what does not carry over to the held-out descriptions.
+- ``minilm_control``: the no-image ablation with the target named by its category (GloVe, MiniLM,
+  MiniLM times 10), and MiniLM reading its classifier's category. Naming the target by its
+  category takes the held-out descriptions out of the task: if MiniLM then scores as GloVe does,
+  its label vectors serve the places as well, and what fails is carrying the training
+  descriptions over to the held-out ones.
 - ``inferred`` (item 6, an improved variant): HMS reading the category that the training targets'
   nearest-centroid text classifier reads in the description (``target_text: inferred_category``),
   with and without crops, beside HMS reading the description, on the study data.
-- ``variants`` on ``paper``: the improved variant and the text bound (``target_text: category``),
-  HMS and its no-image ablation each, with Table II's rows for them and for ``most_likely`` given
-  and inferred.
+- ``box_area`` (item 6, an improved variant): HMS and its no-image ablation with each object's
+  box size and relative area on its shelf (``box_area: true``), what ``largest`` ranks by and the
+  object ceiling reads, on the study data.
+- ``variants`` on ``paper``: the improved variants (``box_area``, ``inferred_category``) and the
+  text bound (``target_text: category``), with Table II's rows for them and for ``most_likely``
+  given and inferred.
 """
 
 from __future__ import annotations
@@ -49,6 +61,9 @@ ROOT = Path(__file__).resolve().parents[1]
 @dataclass(frozen=True)
 class Experiment:
     base: str
+    #: the finished run whose generation is copied (runs/<reuse>): the study profile's default
+    #: setting runs as study_default (benchmarks/study.py)
+    reuse: str
     #: row -> the model spec its seeds share
     models: dict[str, dict]
     seeds: tuple[int, ...]
@@ -59,7 +74,7 @@ class Experiment:
 
 _NOIMG = {"variant": "no_object_image"}
 EXPERIMENTS: dict[str, Experiment] = {
-    "minilm": Experiment("study", {
+    "minilm": Experiment("study", "study_default", {
         "glove_noimg": _NOIMG,
         "minilm_noimg": {**_NOIMG, "text_encoder": "minilm"},
         "minilm_noimg_x4": {**_NOIMG, "text_encoder": "minilm", "text_scale": 4.0},
@@ -67,17 +82,28 @@ EXPERIMENTS: dict[str, Experiment] = {
         "hms_minilm": {"variant": "hms", "text_encoder": "minilm"},
         "hms_minilm_x10": {"variant": "hms", "text_encoder": "minilm", "text_scale": 10.0},
     }, (0, 1, 2)),
-    "inferred": Experiment("study", {
+    "minilm_control": Experiment("study", "study_default", {
+        "glove_noimg_category": {**_NOIMG, "target_text": "category"},
+        "minilm_noimg_category": {**_NOIMG, "text_encoder": "minilm", "target_text": "category"},
+        "minilm_noimg_x10_category": {**_NOIMG, "text_encoder": "minilm", "text_scale": 10.0, "target_text": "category"},
+        "minilm_noimg_inferred": {**_NOIMG, "text_encoder": "minilm", "target_text": "inferred_category"},
+    }, (0, 1, 2)),
+    "inferred": Experiment("study", "study_default", {
         "hms": {"variant": "hms"},
         "hms_inferred": {"variant": "hms", "target_text": "inferred_category"},
         "noimg_inferred": {**_NOIMG, "target_text": "inferred_category"},
     }, (0, 1, 2), rows=("oracle", "most_likely_inferred", "hms", "hms_inferred"), columns=("oracle", "largest", "hms")),
-    "variants": Experiment("paper", {
+    "box_area": Experiment("study", "study_default", {
+        "hms_box": {"variant": "hms", "box_area": True},
+        "noimg_box": {**_NOIMG, "box_area": True},
+    }, (0, 1, 2), rows=("oracle", "hms_box"), columns=("oracle", "largest", "hms")),
+    "variants": Experiment("paper", "paper", {
+        "hms_box": {"variant": "hms", "box_area": True},
         "hms_inferred": {"variant": "hms", "target_text": "inferred_category"},
         "noimg_inferred": {**_NOIMG, "target_text": "inferred_category"},
         "hms_category": {"variant": "hms", "target_text": "category"},
         "noimg_category": {**_NOIMG, "target_text": "category"},
-    }, (0,), rows=("oracle", "most_likely", "most_likely_inferred", "hms_inferred", "hms_category"),
+    }, (0,), rows=("oracle", "most_likely", "most_likely_inferred", "hms_box", "hms_inferred", "hms_category"),
         columns=("oracle", "largest", "hms")),
 }
 
@@ -106,13 +132,13 @@ def write_profile(experiment: str) -> Path:
 
 
 def reuse_generation(experiment: str) -> None:
-    """Copy the base run's generation folders that the experiment's run lacks."""
+    """Copy the finished run's generation folders that the experiment's run lacks."""
     from hms.contents import GENERATION_FOLDERS
 
-    base = EXPERIMENTS[experiment].base
-    src, dst = ROOT / "runs" / base, ROOT / "runs" / profile_name(experiment)
+    reuse = EXPERIMENTS[experiment].reuse
+    src, dst = ROOT / "runs" / reuse, ROOT / "runs" / profile_name(experiment)
     if not (src / "dataset").is_dir():
-        print(f"variants: runs/{base}/dataset is missing: the experiment generates its own data", flush=True)
+        print(f"variants: runs/{reuse}/dataset is missing: the experiment generates its own data", flush=True)
         return
     for folder in GENERATION_FOLDERS:
         if (src / folder).is_dir() and not (dst / folder).exists():
@@ -171,10 +197,55 @@ def summary(experiment: str) -> str:
     return "\n".join(lines)
 
 
+def train_split_accuracy(experiment: str, draws: int = 3) -> dict[str, tuple[float, float]]:
+    """model -> Table I's container and object accuracy (%) on the *training* split: ``draws``
+    sampler draws of a training target per training graph, scored as Table I scores the test
+    split. Beside the test split's numbers, the gap is how much of what a model learned holds
+    for the held-out descriptions."""
+    import torch
+
+    from hms.learning.checkpoint import load_checkpoint
+    from hms.learning.evaluate import model_scores, table1_accuracy
+    from hms.learning.sampler import Sampler
+    from hms.learning.train import prepare_data
+
+    torch.set_num_threads(1)
+    e = EXPERIMENTS[experiment]
+    run = ROOT / "runs" / profile_name(experiment)
+    out, prepared = {}, {}
+    for row in e.models:
+        for s in e.seeds:
+            name = model_name(row, s)
+            model = load_checkpoint(run / "models" / f"{name}.pt").model.eval()
+            key = (model.config.text_encoder, model.config.uses_images, model.config.target_text)
+            if key not in prepared:
+                prepared[key] = prepare_data(run / "dataset", model.config, run / "features")
+            graphs = prepared[key].train
+            samples = Sampler(graphs, "train", 0).evaluation(draws)
+            t = table1_accuracy(samples, model_scores(model, graphs, samples), 0.5, 0, 200)
+            out[name] = (100 * t.container.value, 100 * t.object.value)
+            print(f"variants: {name}: training split {out[name][0]:.1f} / {out[name][1]:.1f}", flush=True)
+    return out
+
+
+def train_split_summary(experiment: str) -> str:
+    e = EXPERIMENTS[experiment]
+    acc = train_split_accuracy(experiment)
+    lines = [f"Table I's protocol on the training split ({profile_name(experiment)}; 3 draws of a training target "
+             "per training graph): mean (min-max) of the seeds", "",
+             "| model | container % | object % |", "| --- | ---: | ---: |"]
+    for row in e.models:
+        names = [model_name(row, s) for s in e.seeds]
+        lines.append(f"| {row} | {_seeds([acc[n][0] for n in names])} | {_seeds([acc[n][1] for n in names])} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("experiment", help="one of: " + ", ".join(EXPERIMENTS))
     ap.add_argument("--summary-only", action="store_true", help="summarise the finished run, run nothing")
+    ap.add_argument("--train-split", action="store_true",
+                    help="also score every model on the training split (the generalisation gap)")
     args = ap.parse_args()
     if args.experiment not in EXPERIMENTS:
         print(f"variants: unknown experiment {args.experiment!r}; choose from {', '.join(EXPERIMENTS)}", file=sys.stderr)
@@ -193,6 +264,8 @@ def main() -> None:
               file=sys.stderr)
         sys.exit(2)
     text = summary(args.experiment)
+    if args.train_split:
+        text += "\n\n" + train_split_summary(args.experiment)
     (ROOT / "runs" / f"{name}_summary.md").write_text(text + "\n")
     print(text)
 

@@ -129,7 +129,7 @@ def test_options_added_later_leave_the_digest_alone_at_their_default_and_change_
         for key in options:
             del data[section][key]
     for spec in data["training"]["models"].values():
-        del spec["target_text"], spec["seed"], spec["text_scale"]
+        del spec["target_text"], spec["seed"], spec["text_scale"], spec["box_area"]
     assert p.digest() == hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
     changed = {"generation": ("category_once_per_house", True), "render": ("crops", "closeup"),
                "search": ("thresholds", "carried")}
@@ -137,7 +137,7 @@ def test_options_added_later_leave_the_digest_alone_at_their_default_and_change_
     for section, (key, value) in changed.items():
         q = p.model_copy(update={section: getattr(p, section).model_copy(update={key: value})})
         assert q.digest(section) != p.digest(section), (section, key)
-    for key, value in (("target_text", "category"), ("seed", 3), ("text_scale", 10.0)):
+    for key, value in (("target_text", "category"), ("seed", 3), ("text_scale", 10.0), ("box_area", True)):
         models = {**p.training.models, "hms": p.training.models["hms"].model_copy(update={key: value})}
         q = p.model_copy(update={"training": p.training.model_copy(update={"models": models})})
         assert q.digest("training") != p.digest("training"), key

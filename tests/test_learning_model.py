@@ -64,6 +64,15 @@ def reference_logits(model: HMSModel, g: GraphFeatures) -> tuple[dict[int, float
            for i in range(g.n_places)}
 
     def object_input(k: int) -> torch.Tensor:
+        own = own_object_input(k)
+        if not cfg.box_area:
+            return own
+        areas = [float(g.obj_bbox[j, 2] * g.obj_bbox[j, 3]) for j in range(g.n_objects) if g.obj_shelf[j] == g.obj_shelf[k]]
+        a, lo, hi = float(g.obj_bbox[k, 2] * g.obj_bbox[k, 3]), min(areas), max(areas)
+        rel = (a - lo) / (hi - lo) if hi - lo > 1e-12 else 1.0
+        return torch.cat([own, torch.tensor([a ** 0.5, rel], dtype=own.dtype)])
+
+    def own_object_input(k: int) -> torch.Tensor:
         text, bbox = torch.from_numpy(g.obj_text[k]), torch.from_numpy(g.obj_bbox[k])
         if cfg.variant == "context_vector":
             sim = torch.nn.functional.cosine_similarity(text, tt, dim=0)
@@ -104,13 +113,16 @@ def reference_logits(model: HMSModel, g: GraphFeatures) -> tuple[dict[int, float
     return place_out, obj_out
 
 
-@pytest.mark.parametrize("variant", VARIANTS)
-def test_batched_forward_equals_per_graph_loop(variant):
+@pytest.mark.parametrize("variant,box_area", [(v, False) for v in VARIANTS] + [("hms", True), ("no_object_image", True)])
+def test_batched_forward_equals_per_graph_loop(variant, box_area):
+    """The batched model against the plain loop; with ``box_area`` (beyond the paper) each
+    object's relative area is over its own shelf's detections, in its own graph."""
     torch.manual_seed(0)
     rng = np.random.default_rng(1)
     graphs = [random_graph(rng, f"g{i}") for i in range(5)]
     assert any(len(g.shelf_objects(s)) == 0 for g in graphs for s in g.level(SHELF)), "cover empty shelves"
-    model = HMSModel(ModelConfig(variant=variant, image_size=32)).eval()
+    assert any(len(g.shelf_objects(s)) == 1 for g in graphs for s in g.level(SHELF)), "cover one-object shelves"
+    model = HMSModel(ModelConfig(variant=variant, image_size=32, box_area=box_area)).eval()
     b = collate(graphs, [full_graph(g, i, "t") for i, g in enumerate(graphs)], model.crops, image_size=32)
     with torch.no_grad():
         s = model(b)
@@ -126,11 +138,11 @@ def test_batched_forward_equals_per_graph_loop(variant):
             o_off += g.n_objects
 
 
-@pytest.mark.parametrize("variant", VARIANTS)
-def test_shapes_every_variant(variant):
+@pytest.mark.parametrize("variant,box_area", [(v, False) for v in VARIANTS] + [(v, True) for v in VARIANTS])
+def test_shapes_every_variant(variant, box_area):
     rng = np.random.default_rng(2)
     graphs = [random_graph(rng, f"g{i}") for i in range(3)]
-    cfg = ModelConfig(variant=variant, image_size=32)
+    cfg = ModelConfig(variant=variant, image_size=32, box_area=box_area)
     model = HMSModel(cfg).train()
     b = collate(graphs, [full_graph(g, i, "t") for i, g in enumerate(graphs)], model.crops, image_size=32)
     x = model.object_inputs(b)
@@ -260,3 +272,10 @@ def test_a_crop_sequence_cuts_the_batches_of_one_concatenation():
         for i in range(0, len(whole), batch):
             assert torch.equal(seq[i : i + batch], whole[i : i + batch]), (batch, i)
     assert len(CropSequence([])) == 0 and len(CropSequence([])[0:32]) == 0
+
+
+def test_box_area_is_refused_when_not_a_bool_and_stored_only_when_on():
+    with pytest.raises(ConfigError, match="model.box_area"):
+        ModelConfig(box_area="yes").validate()
+    assert "box_area" not in ModelConfig().to_dict()
+    assert ModelConfig(box_area=True).validate().to_dict()["box_area"] is True

@@ -242,6 +242,9 @@ class ModelSpec(_Strict):
     #: every text vector the model reads is multiplied by this before its embed nets (1: the
     #: paper's); for a sentence encoder's unit vectors (docs/RESULTS.md, "The MiniLM anomaly")
     text_scale: Annotated[float, Field(ge=0.01, le=100)] = 1.0
+    #: beyond the paper: each object also reads its box's size and its area relative to its
+    #: shelf's other detections (what ``largest`` ranks by)
+    box_area: bool = False
 
 
 def _default_models() -> dict[str, ModelSpec]:
@@ -353,7 +356,7 @@ LATER_OPTIONS = {
     "search": {"thresholds": "per_episode"},
 }
 #: the same for each model of ``training.models``
-LATER_MODEL_OPTIONS = {"target_text": "description", "seed": None, "text_scale": 1.0}
+LATER_MODEL_OPTIONS = {"target_text": "description", "seed": None, "text_scale": 1.0, "box_area": False}
 
 
 class Profile(_Strict):

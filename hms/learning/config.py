@@ -53,6 +53,11 @@ class ModelConfig:
     #: embed nets: 1 is the paper's; a unit-length 384-d sentence vector has components about
     #: ten times smaller than GloVe's (docs/RESULTS.md, "The MiniLM anomaly")
     text_scale: float = 1.0
+    #: beyond the paper: each object's input also gets its visible box's size (the square root of
+    #: its area) and that area min-max normalised over its shelf's detections (what ``largest``
+    #: ranks by, and what the object ceiling reads), which a per-object MLP of (cx, cy, w, h) does
+    #: not see
+    box_area: bool = False
 
     def validate(self) -> "ModelConfig":
         _one_of("model.variant", self.variant, VARIANTS)
@@ -73,6 +78,8 @@ class ModelConfig:
         if isinstance(self.text_scale, bool) or not isinstance(self.text_scale, (int, float)) \
                 or not 0.01 <= self.text_scale <= 100:
             raise ConfigError(f"model.text_scale: expected a number from 0.01 to 100, got {self.text_scale!r}")
+        if not isinstance(self.box_area, bool):
+            raise ConfigError(f"model.box_area: expected true or false, got {self.box_area!r}")
         if not 0.0 <= self.head_dropout < 1.0:
             raise ConfigError(f"model.head_dropout: expected 0 <= p < 1, got {self.head_dropout!r}")
         return self
@@ -90,13 +97,15 @@ class ModelConfig:
         return self.variant != "no_message_passing"
 
     def to_dict(self) -> dict:
-        """Every field, but ``target_text`` and ``text_scale`` only when they are not the paper's:
+        """Every field, but ``target_text``, ``text_scale`` and ``box_area`` only when they are not the paper's:
         the records and checkpoints of models made before the options existed keep their digest."""
         d = asdict(self)
         if d["target_text"] == "description":
             del d["target_text"]
         if d["text_scale"] == 1.0:
             del d["text_scale"]
+        if not d["box_area"]:
+            del d["box_area"]
         return d
 
     @staticmethod
@@ -171,4 +180,4 @@ def model_config_of(spec) -> ModelConfig:
     """The ModelConfig of a profile's ``training.models`` entry (hms.core.config.ModelSpec), validated."""
     return ModelConfig(variant=spec.variant, text_encoder=spec.text_encoder, backbone=spec.backbone,
                        frozen_backbone=spec.frozen_backbone, target_text=spec.target_text,
-                       text_scale=float(spec.text_scale)).validate()
+                       text_scale=float(spec.text_scale), box_area=spec.box_area).validate()

@@ -20,7 +20,8 @@ Read top to bottom:
 Variants (``ModelConfig.variant``): ``hms``; ``no_message_passing`` (each node classified from
 its own embedding); ``no_object_label`` and ``no_object_image`` (an object's label vector, or its
 crop, left out); ``context_vector`` (an object is bbox ++ the cosine of its label vector and the
-target's: 5 numbers).
+target's: 5 numbers). Beyond the paper, ``config.box_area`` adds two numbers to any
+variant's object row: the box's size and its area relative to its shelf's other detections.
 
 Message passing is written as PyTorch Geometric writes it (message, aggregate, update) over
 index tensors of a :class:`~hms.learning.batch.GraphBatch`: many graphs at once, a Python loop
@@ -85,8 +86,9 @@ class HMSModel(nn.Module):
     @staticmethod
     def object_input_dim(config: ModelConfig) -> int:
         T, C = config.text_dim, config.crop_dim
-        return {"hms": T + 4 + C, "no_message_passing": T + 4 + C, "no_object_label": 4 + C,
-                "no_object_image": T + 4, "context_vector": 5}[config.variant]
+        own = {"hms": T + 4 + C, "no_message_passing": T + 4 + C, "no_object_label": 4 + C,
+               "no_object_image": T + 4, "context_vector": 5}[config.variant]
+        return own + (2 if config.box_area else 0)
 
     @property
     def crops(self) -> str:
@@ -96,6 +98,24 @@ class HMSModel(nn.Module):
         return "pooled" if self.config.frozen_backbone else "images"
 
     def object_inputs(self, b: GraphBatch) -> torch.Tensor:
+        """Each object's input row: its own features, and with ``config.box_area`` its box's size
+        and relative area on its shelf (:meth:`box_sizes`)."""
+        own = self.own_object_inputs(b)
+        return torch.cat([own, self.box_sizes(b)], 1) if self.config.box_area else own
+
+    @staticmethod
+    def box_sizes(b: GraphBatch) -> torch.Tensor:
+        """(O, 2): sqrt(w * h) of each visible box, and its area min-max normalised over the
+        detections of its shelf (1 where they are all the same size, as ``largest`` ranks)."""
+        area = b.obj_bbox[:, 2] * b.obj_bbox[:, 3]
+        P = len(b.place_x)
+        lo = area.new_full((P,), float("inf")).scatter_reduce(0, b.obj_shelf, area, "amin")[b.obj_shelf]
+        hi = area.new_full((P,), float("-inf")).scatter_reduce(0, b.obj_shelf, area, "amax")[b.obj_shelf]
+        span = hi - lo
+        rel = torch.where(span > 1e-12, (area - lo) / span.clamp(min=1e-12), torch.ones_like(area))
+        return torch.stack([area.clamp(min=0).sqrt(), rel], 1)
+
+    def own_object_inputs(self, b: GraphBatch) -> torch.Tensor:
         """Each object's own input row (never a shelf-wide one)."""
         v = self.config.variant
         if v == "context_vector":

@@ -446,6 +446,8 @@ def _describe(model: dict) -> str:
     if model.get("target_text", "description") != "description":
         parts.append("target named by the category its description implies (nearest centroid)"
                      if model["target_text"] == "inferred_category" else f"target named by its {model['target_text']}")
+    if model.get("box_area"):
+        parts.append("box size and relative area")
     if model.get("text_scale", 1.0) != 1.0:
         parts.append(f"text vectors x{model['text_scale']:g}")
     return ", ".join(parts)
