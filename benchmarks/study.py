@@ -41,8 +41,9 @@ SEEDS = {"hms": ("hms", "hms_seed1", "hms_seed2"),
          "hms_no_object_image": ("hms_no_object_image", "hms_no_object_image_seed1", "hms_no_object_image_seed2")}
 
 
-def setting_profile(setting: str) -> Path:
-    """The profile file of ``setting``: the study profile with its options, named study_<setting>."""
+def setting_profile(setting: str, out_dir: Path | None = None) -> Path:
+    """The profile file of ``setting``: the study profile with its options, named study_<setting>,
+    in ``out_dir`` (default ``runs/study_profiles``)."""
     data = yaml.safe_load((ROOT / "assets" / "profiles" / "study.yaml").read_text())
     data["name"] = f"study_{setting}"
     for key, value in SETTINGS[setting].items():
@@ -52,7 +53,7 @@ def setting_profile(setting: str) -> Path:
             nodes = [n.setdefault(k, {}) for n in nodes for k in (n if part == "*" else [part])]
         for n in nodes:
             n[last] = value
-    out = ROOT / "runs" / "study_profiles" / f"study_{setting}.yaml"
+    out = (out_dir or ROOT / "runs" / "study_profiles") / f"study_{setting}.yaml"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(yaml.safe_dump(data, sort_keys=False))
     return out

@@ -38,9 +38,11 @@ Experiments:
 - ``box_area`` (item 6, an improved variant): HMS and its no-image ablation with each object's
   box size and relative area on its shelf (``box_area: true``), what ``largest`` ranks by and the
   object ceiling reads, on the study data.
-- ``variants`` on ``paper``: the improved variants (``box_area``, ``inferred_category``) and the
-  text bound (``target_text: category``), with Table II's rows for them and for ``most_likely``
-  given and inferred.
+- ``variants`` on ``paper``: HMS (trained again in this run, so that Table II's ``hms`` column,
+  each model row's own object policy, has its model), the improved variants without the image
+  (``inferred_category``, with and without ``box_area``) and the text bound (``target_text:
+  category``, HMS and its no-image ablation), with Table II's rows for them and for
+  ``most_likely`` given and inferred.
 """
 
 from __future__ import annotations
@@ -96,14 +98,15 @@ EXPERIMENTS: dict[str, Experiment] = {
     "box_area": Experiment("study", "study_default", {
         "hms_box": {"variant": "hms", "box_area": True},
         "noimg_box": {**_NOIMG, "box_area": True},
-    }, (0, 1, 2), rows=("oracle", "hms_box"), columns=("oracle", "largest", "hms")),
+        "noimg_inferred_box": {**_NOIMG, "target_text": "inferred_category", "box_area": True},
+    }, (0, 1, 2), rows=("oracle", "hms_box"), columns=("oracle", "largest")),
     "variants": Experiment("paper", "paper", {
-        "hms_box": {"variant": "hms", "box_area": True},
-        "hms_inferred": {"variant": "hms", "target_text": "inferred_category"},
+        "hms": {"variant": "hms"},
         "noimg_inferred": {**_NOIMG, "target_text": "inferred_category"},
+        "noimg_inferred_box": {**_NOIMG, "target_text": "inferred_category", "box_area": True},
         "hms_category": {"variant": "hms", "target_text": "category"},
         "noimg_category": {**_NOIMG, "target_text": "category"},
-    }, (0,), rows=("oracle", "most_likely", "most_likely_inferred", "hms_box", "hms_inferred", "hms_category"),
+    }, (0,), rows=("oracle", "most_likely", "most_likely_inferred", "hms", "noimg_inferred_box", "hms_category"),
         columns=("oracle", "largest", "hms")),
 }
 
@@ -116,7 +119,8 @@ def profile_name(experiment: str) -> str:
     return f"{EXPERIMENTS[experiment].base}_{experiment}"
 
 
-def write_profile(experiment: str) -> Path:
+def write_profile(experiment: str, out_dir: Path | None = None) -> Path:
+    """The experiment's profile file, in ``out_dir`` (default ``runs/study_profiles``)."""
     e = EXPERIMENTS[experiment]
     data = yaml.safe_load((ROOT / "assets" / "profiles" / f"{e.base}.yaml").read_text())
     data["name"] = profile_name(experiment)
@@ -125,7 +129,7 @@ def write_profile(experiment: str) -> Path:
                                                  for row, spec in e.models.items() for s in e.seeds}
     data["search"] = {**data.get("search", {}), "container_policies": list(e.rows), "object_policies": list(e.columns),
                       "log_pairs": ["oracle x oracle"], "examples": 0}
-    out = ROOT / "runs" / "study_profiles" / f"{data['name']}.yaml"
+    out = (out_dir or ROOT / "runs" / "study_profiles") / f"{data['name']}.yaml"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(yaml.safe_dump(data, sort_keys=False))
     return out
@@ -181,18 +185,13 @@ def summary(experiment: str) -> str:
             cells = [f"{v:.1f} ({c})" if v == v else "" for v, c in ((r.container, r.container_ci95), (r.object, r.object_ci95))]
             lines.append(f"| {row} | | {cells[0]} | {cells[1]} |")
     cols = [c for c in e.columns if c in set(t2["column"])]
-    lines += ["", "Table II, mean actions (95% CI; a model row: " + ("its seed" if ci else "mean (min-max) of its seeds") + ")",
+    lines += ["", "Table II, mean actions (95% CI; a model row is its seed-0 model)",
               "", "| container \\ object | " + " | ".join(cols) + " |", "| --- |" + " ---: |" * len(cols)]
     for row in e.rows:
-        seeds = [model_name(row, s) for s in e.seeds] if row in e.models else [row]
         cells = []
         for col in cols:
-            got = t2[t2.row.isin(seeds) & (t2.column == col)]
-            if len(got) == 1:
-                g = got.iloc[0]
-                cells.append(f"{g.mean_actions:.1f} ({g.ci_low:.1f}-{g.ci_high:.1f})")
-            else:
-                cells.append(_seeds([float(v) for v in got.mean_actions]))
+            got = t2[(t2.row == row) & (t2.column == col)]
+            cells.append(f"{got.mean_actions.iloc[0]:.1f} ({got.ci_low.iloc[0]:.1f}-{got.ci_high.iloc[0]:.1f})" if len(got) else "")
         lines.append(f"| {row} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

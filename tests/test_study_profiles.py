@@ -1,0 +1,76 @@
+"""The reproduction study's profiles (``benchmarks/study.py`` settings and ``benchmarks/variants.py``
+experiments): each one a valid profile whose search runs every row and column it asks for, so that
+no experiment loses a pair to a model it does not train (``plan_pairs`` leaves such pairs out)."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _script(name: str):
+    spec = importlib.util.spec_from_file_location(f"bench_{name}", ROOT / "benchmarks" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+variants = _script("variants")
+study = _script("study")
+
+
+@pytest.mark.parametrize("experiment", sorted(variants.EXPERIMENTS))
+def test_each_experiment_is_a_profile_that_runs_every_pair_it_asks_for(experiment, tmp_path):
+    from hms.profiles import load_profile
+    from hms.search.evaluate import plan_pairs
+
+    e = variants.EXPERIMENTS[experiment]
+    profile = load_profile(str(variants.write_profile(experiment, tmp_path)))
+    assert profile.name == variants.profile_name(experiment)
+    assert set(profile.training.models) == {variants.model_name(r, s) for r in e.models for s in e.seeds}
+    plan = plan_pairs(profile)
+    assert plan.rows == e.rows and plan.columns == e.columns, plan.skipped
+    for row, spec in e.models.items():  # every seed trains the row's spec, on its own seed
+        for s in e.seeds:
+            got = profile.training.models[variants.model_name(row, s)]
+            assert {k: getattr(got, k) for k in spec} == spec and got.seed == (s or None)
+
+
+@pytest.mark.parametrize("setting", sorted(study.SETTINGS))
+def test_each_study_setting_is_a_profile_with_its_options(setting, tmp_path):
+    from hms.profiles import load_profile
+
+    profile = load_profile(str(study.setting_profile(setting, tmp_path)))
+    data = profile.model_dump()
+    for key, value in study.SETTINGS[setting].items():
+        *path, last = key.split(".")
+        nodes = [data]
+        for part in path:
+            nodes = [n[k] for n in nodes for k in (n if part == "*" else [part])]
+        assert nodes and all(n[last] == value for n in nodes), key
+    assert plan_rows_complete(profile)
+
+
+def plan_rows_complete(profile) -> bool:
+    from hms.search.evaluate import plan_pairs
+
+    plan = plan_pairs(profile)
+    return not plan.skipped
+
+
+def test_an_experiment_that_asks_for_a_column_whose_model_it_does_not_train_is_caught(tmp_path, monkeypatch):
+    """The check above can fail: the hms column without a model named hms is left out."""
+    from hms.profiles import load_profile
+    from hms.search.evaluate import plan_pairs
+
+    bad = variants.Experiment("study", "study_default", {"hms_box": {"variant": "hms", "box_area": True}}, (0,),
+                              rows=("oracle",), columns=("oracle", "hms"))
+    monkeypatch.setitem(variants.EXPERIMENTS, "bad", bad)
+    plan = plan_pairs(load_profile(str(variants.write_profile("bad", tmp_path))))
+    assert plan.columns == ("oracle",) and plan.skipped
