@@ -74,3 +74,19 @@ def test_an_experiment_that_asks_for_a_column_whose_model_it_does_not_train_is_c
     monkeypatch.setitem(variants.EXPERIMENTS, "bad", bad)
     plan = plan_pairs(load_profile(str(variants.write_profile("bad", tmp_path))))
     assert plan.columns == ("oracle",) and plan.skipped
+
+
+def test_the_levels_split_adds_up_to_table1s_container_column(ci_run, ci_profile):
+    """``benchmarks/levels.py`` scores Table I's own pairs: its ``all`` column is the model's
+    Table I container accuracy, and the levels' node counts add up to it."""
+    import json
+    import re
+
+    levels = _script("levels")
+    table = levels.level_accuracy("ci", ["hms", "hms_no_message_passing"])
+    for name in ("hms", "hms_no_message_passing"):
+        row = next(line for line in table.splitlines() if line.startswith(f"| {name} |"))
+        cells = [float(m) for m in re.findall(r"\| (\d+\.\d) \(", row)]
+        assert len(cells) == 4
+        want = json.loads((ci_profile.paths.models / f"{name}.json").read_text())["table1"]["container"]["value"]
+        assert cells[-1] == round(100 * want, 1), (name, row)
