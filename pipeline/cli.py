@@ -187,9 +187,11 @@ def cmd_run(args) -> int:
     print(f"hms run: profile {profile.name} ({profile.source}), selection {selection or 'all assets'}", file=sys.stderr)
     from dagster import Definitions, define_asset_job
 
+    from pipeline.hooks import RUN_HOOKS
+
     job_name = "__ephemeral_asset_job__"  # what dagster.materialize names it
     run_defs = Definitions(
-        jobs=[define_asset_job(name=job_name, selection=selection)],
+        jobs=[define_asset_job(name=job_name, selection=selection, hooks=RUN_HOOKS)],
         assets=[*ALL_ASSETS, *ALL_CHECKS],
         resources={"hms": HMSProfile(profile=profile.source, device=args.device or "")},
         loggers={"console": _console_logger()},

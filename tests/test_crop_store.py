@@ -1,6 +1,7 @@
-"""The crop store (hms.learning.crops): the start crops of a split in one memory-mapped file that
-the training processes share, equal to the layer files' crops, written once, rewritten when
-damaged or of another dataset, and written by one process while another waits and reads it."""
+"""The crop store (hms.learning.crops): the start crops of a split in one file that the training
+processes share, equal to the layer files' crops, read by rows without staying resident, written
+once, rewritten when damaged or of another dataset, and written by one process while another
+waits and reads it."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import pytest
 
 from hms.core.io import cache_lock
 from hms.core.shards import verify_record
-from hms.learning.crops import start_crops, store_digest, store_path
+from hms.learning.crops import CropRows, CropStore, start_crops, store_digest, store_path
 from hms.learning.data import dataset_info, load_split
 from hms.learning.features import featurise_split
 from hms.learning.text import build_text_vectors
@@ -30,7 +31,7 @@ def test_graphs_view_the_store_and_see_the_layer_files_crops(dataset_dir, tmp_pa
     houses = load_split(dataset_dir, split)
     text = build_text_vectors(houses, "glove", None)
     store = start_crops(houses, split, dataset_dir, dataset_info(dataset_dir).fingerprint, tmp_path)
-    assert isinstance(store, np.memmap) and not store.flags.writeable
+    assert isinstance(store, CropStore)
     read = featurise_split(houses, text, dataset_dir, True)  # each shelf's crops from its layer file
     viewed = featurise_split(houses, text, dataset_dir, True, store)
     assert sum(g.n_objects for g in read) == len(store) > 0
@@ -39,10 +40,63 @@ def test_graphs_view_the_store_and_see_the_layer_files_crops(dataset_dir, tmp_pa
         if a.obj_crop is None:
             assert b.obj_crop is None
             continue
+        assert isinstance(b.obj_crop, CropRows) and b.obj_crop.shape == a.obj_crop.shape
         np.testing.assert_array_equal(a.obj_crop, b.obj_crop)
-        assert np.shares_memory(b.obj_crop, store)  # a view of the mapped file, not a copy
+        keep = np.arange(len(a.obj_crop))[::2]
+        np.testing.assert_array_equal(a.obj_crop[keep], b.obj_crop[keep])  # what a batch asks for
+        np.testing.assert_array_equal(a.obj_crop[1:3], b.obj_crop[1:3])
     with pytest.raises(ValueError, match="crop store holds"):
         featurise_split(houses[1:], text, dataset_dir, True, store)
+
+
+def _rss() -> int:
+    import psutil
+
+    return psutil.Process().memory_info().rss
+
+
+def test_reading_every_crop_leaves_none_of_them_resident(tmp_path):
+    """The point of reading rows instead of mapping the file: after a pass over every crop the
+    process holds none of them (mapped, each page touched stays in its resident set; measured
+    here too, so that the check can tell the two apart)."""
+    import pickle
+
+    n, side = 3000, 64  # 3000 crops of 64 px: 36.9 MB
+    crops = np.random.default_rng(0).integers(0, 256, size=(n, side, side, 3), dtype=np.uint8)
+    path = tmp_path / "crops_train.npy"
+    np.save(path, crops)
+    size = crops.nbytes
+    store = CropStore(path)
+    rows = [store[i : i + 50] for i in range(0, n, 50)]
+    before = _rss()
+    total = 0
+    for r in rows:
+        total += int(r[np.arange(len(r))].sum(dtype=np.int64))
+    assert total == int(crops.sum(dtype=np.int64))
+    grew = _rss() - before
+    del crops
+    mapped = np.load(path, mmap_mode="r")
+    before_mapped = _rss()
+    for i in range(0, n, 50):
+        np.asarray(mapped[i : i + 50][np.arange(50)])
+    grew_mapped = _rss() - before_mapped
+    assert grew_mapped > 0.8 * size, "the control: a mapped pass keeps the pages resident"
+    assert grew < 0.2 * size, f"reading every crop left {grew / 2**20:.1f} MB resident"
+    again = pickle.loads(pickle.dumps(store))  # a store travels by its path, not its descriptor
+    np.testing.assert_array_equal(np.asarray(again[10:20]), np.asarray(store[10:20]))
+    with pytest.raises(ValueError, match="contiguous"):
+        store[::2]
+
+
+def test_a_store_that_is_not_one_is_refused(tmp_path):
+    path = tmp_path / "crops_train.npy"
+    np.save(path, np.zeros((4, 8, 8), dtype=np.float32))
+    with pytest.raises(ValueError, match="not a crop store"):
+        CropStore(path)
+    np.save(path, np.zeros((4, 8, 8, 3), dtype=np.uint8))
+    path.write_bytes(path.read_bytes()[:-100])  # cut short
+    with pytest.raises(ValueError, match="shorter than its header"):
+        np.asarray(CropStore(path)[0:4])
 
 
 def test_a_damaged_or_foreign_store_is_written_again(dataset_dir, tmp_path):

@@ -205,15 +205,18 @@ class CropSequence:
 
 
 @torch.inference_mode()
-def backbone_features(encoder: CropEncoder, crops: torch.Tensor, batch: int = 32, progress=None) -> torch.Tensor:
+def backbone_features(encoder: CropEncoder, crops: torch.Tensor, batch: int = 32, progress=None,
+                      dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """Pooled features of every crop in chunks (the frozen mode's one feature pass; ``crops``: a
     uint8 tensor or a :class:`CropSequence`). Small
     chunks stay in cache: EfficientNet-Lite0 at 64 px on 2 threads ran ~1000 crops/s in chunks
-    of 32, ~550 in chunks of 256. ``progress(done, total)`` after every 64 chunks and at the end."""
+    of 32, ~550 in chunks of 256. ``progress(done, total)`` after every 64 chunks and at the end.
+    ``dtype``: of the features kept (each chunk's float32 output rounded into it as it comes:
+    float16 holds all of ``paper``'s in 0.3 GB instead of 0.6)."""
     was = encoder.backbone.training
     encoder.backbone.eval()
     device = next(encoder.parameters()).device
-    out = torch.zeros((len(crops), encoder.feature_dim))  # filled in place: no list of chunks to concatenate
+    out = torch.zeros((len(crops), encoder.feature_dim), dtype=dtype)  # filled in place: no chunks to concatenate
     for k, i in enumerate(range(0, len(crops), batch)):
         out[i : i + batch] = encoder.backbone(normalise_crops(crops[i : i + batch].to(device))).cpu()
         if progress and (k % 64 == 63 or i + batch >= len(crops)):

@@ -120,7 +120,8 @@ def collate(graphs: list[GraphFeatures], samples: list[GraphSample], crops: str 
                      else torch.zeros((0, image_size, image_size, 3), dtype=torch.uint8))
     elif crops == "pooled":
         F = next((g.obj_pooled.shape[1] for g in graphs if g.obj_pooled is not None), 0)
-        obj_pooled = torch.from_numpy(np.concatenate(opool)) if opool else torch.zeros((0, F))
+        # kept as float16 (hms.learning.train), read as float32: the same values
+        obj_pooled = torch.from_numpy(np.concatenate(opool).astype(np.float32)) if opool else torch.zeros((0, F))
     elif crops != "none":
         raise ValueError(f"crops must be images, pooled or none, not {crops!r}")
     return GraphBatch(

@@ -68,8 +68,9 @@ class GraphFeatures:
     obj_shelf: np.ndarray  # (O,) int64 place index of the object's shelf
     obj_text: np.ndarray  # (O, T) float32: class label
     obj_bbox: np.ndarray  # (O, 4) float32
-    obj_crop: np.ndarray | None = None  # (O, S, S, 3) uint8
-    obj_pooled: np.ndarray | None = None  # (O, F) float32: a frozen backbone's pooled features
+    #: (O, S, S, 3) uint8: an array, or the graph's rows of a crop store (read when indexed)
+    obj_crop: np.ndarray | None = None
+    obj_pooled: np.ndarray | None = None  # (O, F) float16: a frozen backbone's pooled features
     obj_labels: list[str] = field(default_factory=list)  # (O,) the detector's class labels
     targets: dict[str, TargetInfo] = field(default_factory=dict)
     target: str | None = None  # the test split's target
@@ -206,11 +207,11 @@ def featurise_house(house: House, text: TextVectors, dataset_dir: Path | None = 
 
 
 def featurise_split(houses: list[House], text: TextVectors, dataset_dir: Path | None,
-                    with_crops: bool = True, crops: np.ndarray | None = None,
+                    with_crops: bool = True, crops=None,
                     target_text: str = "description", read_category=None) -> list[GraphFeatures]:
     """Every house of a split featurised. ``crops``: the split's crop store
-    (:func:`hms.learning.crops.start_crops`), whose rows each graph then views instead of holding
-    a copy read from the layer files."""
+    (:func:`hms.learning.crops.start_crops`), whose rows each graph then reads when a batch needs
+    them instead of holding a copy read from the layer files."""
     if crops is None:
         return [featurise_house(h, text, dataset_dir, with_crops, target_text=target_text, read_category=read_category)
                 for h in houses]
@@ -218,7 +219,7 @@ def featurise_split(houses: list[House], text: TextVectors, dataset_dir: Path | 
     for h in houses:
         g = featurise_house(h, text, None, with_crops=False, target_text=target_text, read_category=read_category)
         if g.n_objects:
-            g.obj_crop = crops[k : k + g.n_objects]  # a view of the mapped file, not a copy
+            g.obj_crop = crops[k : k + g.n_objects]  # its rows of the store, read when a batch needs them
         k += g.n_objects
         out.append(g)
     if k != len(crops):

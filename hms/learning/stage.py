@@ -286,6 +286,9 @@ def _model_task(profile: Profile, task: tuple[str, bool], emit) -> ModelRecord |
     with torch_threads(tc.threads):  # the feature pass too: the same floats whatever the load
         data = prepare_data(data_dir, config, profile.paths.features, tc.device,
                             progress=lambda d, t, phase: emit((name, d, t, {"phase": phase})))
+        from hms.core.memory import release_memory
+
+        release_memory()  # the scene graphs read to featurise them: let go, given back
         if not train:
             return None
         ckpt = model_paths(profile, name)[1]

@@ -109,18 +109,19 @@ def _attach_pooled(graphs: list[GraphFeatures], config: ModelConfig, info: Datas
                 (info.fingerprint, config.backbone, config.image_size):
             have = dict(zip(a["keys"].tolist(), range(len(a["keys"]))))
             if all(k in have for k in keys):
-                feats = a["features"][[have[k] for k in keys]].astype(np.float32)
+                feats = a["features"][[have[k] for k in keys]]  # float16, as stored
     t0 = time.perf_counter()
     if feats is None:
         enc = CropEncoder(config.backbone, config.image_size, frozen=True).to(device)
         crops = CropSequence([g.obj_crop for g in graphs if g.obj_crop is not None])  # no copy of them all
-        feats = backbone_features(enc, crops, batch, progress).numpy()
+        # float16 as the cache stores them: a run that computes them trains on the values a later
+        # run reads back, and they take half the memory (0.3 GB on paper, not 0.6)
+        feats = backbone_features(enc, crops, batch, progress, dtype=torch.float16).numpy()
         if cache is not None:
             save_npz(cache, {"fingerprint": np.array(info.fingerprint), "backbone": np.array(config.backbone),
                              "image_size": np.array(config.image_size), "keys": np.array(keys, dtype=str),
-                             "features": feats.astype(np.float16)})
+                             "features": feats})
             write_record(cache, [], info.fingerprint, f"features/{cache.stem}")
-            np.copyto(feats, feats.astype(np.float16))  # what a later run reads back (in place: 0.8 GB on paper)
     out, k = [], 0
     for g in graphs:  # the crops are let go: a frozen backbone's model reads its pooled features only
         out.append(replace(g, obj_pooled=feats[k : k + g.n_objects], obj_crop=None))

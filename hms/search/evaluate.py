@@ -173,6 +173,10 @@ def _resources(profile_ref: str, models: tuple[str, ...], encoders: tuple[str, .
 
         train = load_dataset(profile, "train")
         classifiers = {enc: DescriptionClassifier.fit(train, text[enc]) for enc in readers}
+        del train
+        from hms.core.memory import release_memory
+
+        release_memory()  # the training split, read for the classifiers only, given back
     return Resources(text, load_priors(profile, "train"), loaded, classifiers)
 
 

@@ -1,0 +1,43 @@
+"""Giving freed memory back to the operating system.
+
+Definitions:
+
+- *freed memory*: heap that Python has released (objects collected) but that the C allocator
+  keeps mapped for later use: it still counts in the process's resident memory.
+- *trim*: glibc's ``malloc_trim(0)``, which returns the free pages of every heap arena to the
+  kernel.
+
+Why: a long-lived process (``hms run``'s main process, a search worker) that read something
+large and let it go keeps that memory resident until it exits. On ``paper`` the scene graphs of
+both splits read as Python objects and let go left ~440 MB of freed memory behind in one
+process (docs/BENCHMARKS.md); the main process lives through every stage, so what one stage
+leaves, the next ones carry. Trimming after such a step costs milliseconds. Elsewhere than on
+glibc (macOS, musl) it does nothing.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+from functools import lru_cache
+
+
+@lru_cache(maxsize=1)
+def _malloc_trim():
+    name = ctypes.util.find_library("c")
+    try:
+        return ctypes.CDLL(name).malloc_trim if name else None
+    except (OSError, AttributeError):
+        return None
+
+
+def release_memory() -> bool:
+    """Collect garbage and give the allocator's free pages back to the kernel; True where the
+    allocator could be asked (glibc)."""
+    gc.collect()
+    trim = _malloc_trim()
+    if trim is None:
+        return False
+    trim(0)
+    return True
