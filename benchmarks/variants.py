@@ -43,6 +43,9 @@ Experiments:
   (``inferred_category``, with and without ``box_area``) and the text bound (``target_text:
   category``, HMS and its no-image ablation), with Table II's rows for them and for
   ``most_likely`` given and inferred.
+- ``message_passing`` on ``paper``: the no-message-passing ablation with the target named by its
+  category, beside HMS named the same way: does the claim that message passing lifts the
+  container column hold, and by how much, once the description is out of the task?
 """
 
 from __future__ import annotations
@@ -108,6 +111,10 @@ EXPERIMENTS: dict[str, Experiment] = {
         "noimg_category": {**_NOIMG, "target_text": "category"},
     }, (0,), rows=("oracle", "most_likely", "most_likely_inferred", "hms", "noimg_inferred_box", "hms_category"),
         columns=("oracle", "largest", "hms")),
+    "message_passing": Experiment("paper", "paper", {
+        "hms_category": {"variant": "hms", "target_text": "category"},
+        "nomp_category": {"variant": "no_message_passing", "target_text": "category"},
+    }, (0,)),
 }
 
 

@@ -90,3 +90,33 @@ def test_the_levels_split_adds_up_to_table1s_container_column(ci_run, ci_profile
         assert len(cells) == 4
         want = json.loads((ci_profile.paths.models / f"{name}.json").read_text())["table1"]["container"]["value"]
         assert cells[-1] == round(100 * want, 1), (name, row)
+
+
+def test_the_passes_script_reruns_the_search_it_splits(ci_run, ci_profile):
+    """``benchmarks/passes.py`` run again in process gives the shards' own action counts
+    (the same pair, graphs and seeds); an oracle row's first pass stays on the target's path; with
+    the object threshold off, the oracle row never needs a second pass."""
+    import numpy as np
+    import pandas as pd
+
+    from hms.core.io import read_json
+
+    passes = _script("passes")
+    shards = sorted(ci_profile.paths.search.glob("shard-*[0-9].json"))
+    df = pd.DataFrame([e for s in shards for e in read_json(s)["episodes"]])
+    ep = df[(df.row == "oracle") & (df.column == "hms")].sort_values("index")
+    assert len(ep) == ci_profile.generation.test_graphs
+    actions, n_passes = passes.rerun(ci_profile, "oracle", "hms", None, give_up=True)
+    assert actions.tolist() == ep.actions.tolist() and n_passes.tolist() == ep.passes.tolist()
+    for steps, n, p in zip(ep.steps, ep.actions, ep.passes, strict=True):
+        on, off = passes._off_path(steps)
+        assert on + off == n and (p > 1 or off == 0)
+    # a pass that ends off the path: the split counts the place and the removals on its shelf
+    steps = [["enter_room", "r0", "kitchen", 1.0], ["open_container", "r0/c0", "cabinet", 1.0],
+             ["look_shelf", "r0/c0/s0", "shelf", 1.0], ["remove_object", "o1", "cup", 0.05],
+             ["enter_room", "r1", "bathroom", 0.0], ["open_container", "r1/c1", "sink", 0.0],
+             ["look_shelf", "r1/c1/s1", "shelf", 0.0], ["remove_object", "o2", "soap", 0.9]]
+    assert passes._off_path(steps) == (4, 4)
+    actions, n_passes = passes.rerun(ci_profile, "oracle", "hms", None, give_up=False)
+    assert (n_passes == 1).all() and np.isfinite(actions).all()
+    assert "| all | 100.0 |" in passes.report("ci", "oracle x hms", no_give_up=False, object_model=None)
