@@ -1,6 +1,6 @@
 """The reproduction study (issue 19): the ``study`` profile once per setting, and its summary.
 
-    python benchmarks/study.py [--settings default,authors] [--summary-only]
+    python benchmarks/study.py [--settings default,authors] [--base study|paper] [--summary-only]
 
 A *setting* is the ``study`` profile with some options changed (``SETTINGS``): each of the
 authors' choices alone, the text-channel bound, and the authors' four together. Each runs as its
@@ -10,6 +10,12 @@ finished is not run again (``hms run`` reuses every stage). Then the summary: pe
 I's learned rows as the mean and the spread (min-max) of the three training seeds the profile
 trains side by side, and the non-learned and ceiling rows; Table II's rows the same. Printed as
 Markdown and written to ``runs/study_summary.md``.
+
+``--base paper``: a setting on the ``paper`` profile instead (``paper_<setting>``, under
+``runs/paper_<setting>/``): the paper's data size and schedule, one training seed of HMS and of
+its no-image ablation (the study's learned rows; each row then has its 95% interval over test
+graphs instead of a seed spread), and the study's Table II rows and columns. Its summary goes to
+``runs/paper_settings_summary.md``.
 """
 
 from __future__ import annotations
@@ -41,11 +47,22 @@ SEEDS = {"hms": ("hms", "hms_seed1", "hms_seed2"),
          "hms_no_object_image": ("hms_no_object_image", "hms_no_object_image_seed1", "hms_no_object_image_seed2")}
 
 
-def setting_profile(setting: str, out_dir: Path | None = None) -> Path:
-    """The profile file of ``setting``: the study profile with its options, named study_<setting>,
-    in ``out_dir`` (default ``runs/study_profiles``)."""
-    data = yaml.safe_load((ROOT / "assets" / "profiles" / "study.yaml").read_text())
-    data["name"] = f"study_{setting}"
+#: the bases a setting runs on
+BASES = ("study", "paper")
+
+
+def setting_profile(setting: str, out_dir: Path | None = None, base: str = "study") -> Path:
+    """The profile file of ``setting``: the ``base`` profile with its options, named
+    <base>_<setting>, in ``out_dir`` (default ``runs/study_profiles``). On ``paper``: its models
+    are the study's learned rows with one seed, its search the study's rows and columns."""
+    study = yaml.safe_load((ROOT / "assets" / "profiles" / "study.yaml").read_text())
+    data = study if base == "study" else yaml.safe_load((ROOT / "assets" / "profiles" / f"{base}.yaml").read_text())
+    if base != "study":
+        data.setdefault("training", {})["models"] = {row: study["training"]["models"][row] for row in SEEDS}
+        rows = [r for r in study["search"]["container_policies"] if r not in SEEDS["hms"][1:]]
+        data["search"] = {**data.get("search", {}), "container_policies": rows,
+                          "object_policies": study["search"]["object_policies"], "log_pairs": ["oracle x oracle"]}
+    data["name"] = f"{base}_{setting}"
     for key, value in SETTINGS[setting].items():
         *path, last = key.split(".")
         nodes = [data]
@@ -53,16 +70,16 @@ def setting_profile(setting: str, out_dir: Path | None = None) -> Path:
             nodes = [n.setdefault(k, {}) for n in nodes for k in (n if part == "*" else [part])]
         for n in nodes:
             n[last] = value
-    out = (out_dir or ROOT / "runs" / "study_profiles") / f"study_{setting}.yaml"
+    out = (out_dir or ROOT / "runs" / "study_profiles") / f"{data['name']}.yaml"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(yaml.safe_dump(data, sort_keys=False))
     return out
 
 
-def run_setting(setting: str) -> float:
+def run_setting(setting: str, base: str = "study") -> float:
     hms = Path(sys.executable).with_name("hms")
     t0 = time.time()
-    proc = subprocess.run([str(hms), "run", "--profile", str(setting_profile(setting))], cwd=ROOT)
+    proc = subprocess.run([str(hms), "run", "--profile", str(setting_profile(setting, base=base))], cwd=ROOT)
     if proc.returncode != 0:
         sys.exit(f"study: setting {setting} failed (exit {proc.returncode})")
     return time.time() - t0
@@ -73,21 +90,28 @@ def _seeds(values: list[float]) -> str:
     return f"{mean:.1f} ({min(values):.1f}-{max(values):.1f})"
 
 
-def summary(settings: list[str]) -> str:
+def summary(settings: list[str], base: str = "study") -> str:
     import pandas as pd
 
     lines = []
     for setting in settings:
-        tables = ROOT / "runs" / f"study_{setting}" / "tables"
+        tables = ROOT / "runs" / f"{base}_{setting}" / "tables"
         if not (tables / "table1.csv").exists():
             continue
         t1 = pd.read_csv(tables / "table1.csv").set_index("row")
         t2 = pd.read_csv(tables / "table2.csv")
         opts = ", ".join(f"`{k}: {v}`" for k, v in SETTINGS[setting].items()) or "the study profile as it is"
-        lines += [f"### {setting} ({opts})", "", "Table I, accuracy %: learned rows the mean (min-max) of 3 seeds; "
-                  "the others with their 95% CI", "", "| row | container | object |", "| --- | ---: | ---: |"]
+        lines += [f"### {base}: {setting} ({opts})", "", "Table I, accuracy %: learned rows the mean (min-max) of "
+                  "their seeds (one seed: its 95% CI); the others with their 95% CI", "",
+                  "| row | container | object |", "| --- | ---: | ---: |"]
         for row, names in SEEDS.items():
             have = [n for n in names if n in t1.index]
+            if len(have) == 1:  # one seed: its interval over test graphs
+                r = t1.loc[have[0]]
+                c, o = (f"{v:.1f} ({ci})" if v == v else "" for v, ci in ((r.container, r.container_ci95),
+                                                                          (r.object, r.object_ci95)))
+                lines.append(f"| {row} (seeds: 1) | {c} | {o} |")
+                continue
             c = [float(t1.loc[n, "container"]) for n in have if t1.loc[n, "container"] == t1.loc[n, "container"]]
             o = [float(t1.loc[n, "object"]) for n in have if t1.loc[n, "object"] == t1.loc[n, "object"]]
             lines.append(f"| {row} (seeds: {len(have)}) | {_seeds(c) if c else ''} | {_seeds(o) if o else ''} |")
@@ -105,7 +129,7 @@ def summary(settings: list[str]) -> str:
         for row in [r for r in dict.fromkeys(t2["row"]) if r not in SEEDS["hms"][1:]]:
             cells = []
             for col in cols:
-                if row == "hms":
+                if row == "hms" and len(set(SEEDS["hms"]) & set(t2["row"])) > 1:
                     v = [float(t2[(t2.row == n) & (t2.column == col)]["mean_actions"].iloc[0])
                          for n in SEEDS["hms"] if ((t2.row == n) & (t2.column == col)).any()]
                     cells.append(_seeds(v) if v else "")
@@ -121,6 +145,7 @@ def summary(settings: list[str]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--settings", default=",".join(SETTINGS), help="comma-separated, of: " + ", ".join(SETTINGS))
+    ap.add_argument("--base", default="study", choices=BASES, help="the profile the settings change (default study)")
     ap.add_argument("--summary-only", action="store_true", help="summarise the finished settings, run nothing")
     args = ap.parse_args()
     settings = [s for s in args.settings.split(",") if s]
@@ -130,9 +155,9 @@ def main() -> None:
         sys.exit(2)
     if not args.summary_only:
         for s in settings:
-            print(f"study: {s}: {run_setting(s) / 60:.1f} min", flush=True)
-    text = summary(settings)
-    out = ROOT / "runs" / "study_summary.md"
+            print(f"study: {s}: {run_setting(s, args.base) / 60:.1f} min", flush=True)
+    text = summary(settings, args.base)
+    out = ROOT / "runs" / ("study_summary.md" if args.base == "study" else f"{args.base}_settings_summary.md")
     out.write_text(text + "\n")
     print(text)
 

@@ -42,11 +42,18 @@ def test_each_experiment_is_a_profile_that_runs_every_pair_it_asks_for(experimen
             assert {k: getattr(got, k) for k in spec} == spec and got.seed == (s or None)
 
 
+@pytest.mark.parametrize("base", study.BASES)
 @pytest.mark.parametrize("setting", sorted(study.SETTINGS))
-def test_each_study_setting_is_a_profile_with_its_options(setting, tmp_path):
+def test_each_study_setting_is_a_profile_with_its_options(setting, base, tmp_path):
     from hms.profiles import load_profile
 
-    profile = load_profile(str(study.setting_profile(setting, tmp_path)))
+    profile = load_profile(str(study.setting_profile(setting, tmp_path, base)))
+    assert profile.name == f"{base}_{setting}"
+    if base == "paper":  # the paper's sizes and schedule, the study's learned rows with one seed
+        paper = load_profile("paper")
+        assert profile.generation.train_graphs == paper.generation.train_graphs
+        assert profile.training.schedule == paper.training.schedule
+        assert set(profile.training.models) == set(study.SEEDS)
     data = profile.model_dump()
     for key, value in study.SETTINGS[setting].items():
         *path, last = key.split(".")
