@@ -126,7 +126,7 @@ def _map_store(dataset_dir: str, fingerprint: str, cache_dir: str, done) -> None
 
 def test_a_process_that_finds_the_store_being_written_waits_and_reads_it(dataset_dir, tmp_path):
     """The lock is what two training processes meet at: the second waits for the first's store
-    and maps it, writing nothing (the file it maps is the first one's, same inode)."""
+    and reads it, writing nothing (the file it reads is the first one's, same inode)."""
     houses = load_split(dataset_dir, "test")
     fingerprint = dataset_info(dataset_dir).fingerprint
     path = store_path(tmp_path, "test")

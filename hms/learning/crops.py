@@ -1,4 +1,4 @@
-"""The start crops of a split as one memory-mapped file, shared by the training processes.
+"""The start crops of a split as one file, read by rows by the training processes.
 
 Definitions:
 

@@ -9,7 +9,7 @@ Files (under ``runs/<profile>/``):
                             what they were made from (config, schedule, data fingerprint)
     features/<cache>.npz    text vectors per encoder, pooled crop features of frozen backbones,
                             each with its ``<cache>.files.json``
-    features/crops_<split>.npy  every start crop of the split, memory-mapped by the image models'
+    features/crops_<split>.npy  every start crop of the split, read by rows by the image models'
                             processes (:mod:`hms.learning.crops`), with its ``.files.json``
     mlflow/                 the MLflow store (``mlflow.db``, artifacts), one run per training
     tables/table1.{csv,md,tex}  and ``table1.files.json``

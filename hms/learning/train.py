@@ -3,9 +3,9 @@
 Two steps, so that variants share the expensive part:
 
 1. :func:`prepare_data` reads a dataset directory once: scene graphs, text vectors (cached per
-   encoder), every graph featurised once with a view of its start crops in the split's
-   memory-mapped crop store (:mod:`hms.learning.crops`), and for a frozen
-   backbone the pooled features of every crop, computed once and cached.
+   encoder), every graph featurised once with its rows of the split's crop store
+   (:mod:`hms.learning.crops`, read when a batch needs them), and for a frozen backbone the
+   pooled features of every crop, computed once and cached (float16).
 2. :func:`train_model` trains one variant on it: a plain loop of sample -> collate -> forward ->
    loss -> step, logging per-step loss and accuracy to MLflow, then Table I on the test split,
    the checkpoint written and attached to the run.
