@@ -45,6 +45,7 @@ class CropStore:
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
+        self._fd = -1  # what close() sees if the header is refused
         with open(self.path, "rb") as f:
             version = np.lib.format.read_magic(f)
             read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
