@@ -124,12 +124,14 @@ def summary(settings: list[str], base: str = "study") -> str:
                 return "" if v != v else f"{v:.1f} ({ci})"
             lines.append(f"| {row} | {cell(r.container, r.container_ci95)} | {cell(r.object, r.object_ci95)} |")
         cols = [c for c in ("oracle", "largest", "hms") if c in set(t2["column"])]
-        lines += ["", "Table II, mean actions: the hms row the mean (min-max) of 3 seeds, the others with their 95% CI",
+        seeded = len(set(SEEDS["hms"]) & set(t2["row"])) > 1
+        lines += ["", "Table II, mean actions: " + ("the hms row the mean (min-max) of its seeds, the others"
+                                                    if seeded else "every row") + " with their 95% CI",
                   "", "| container \\ object | " + " | ".join(cols) + " |", "| --- |" + " ---: |" * len(cols)]
         for row in [r for r in dict.fromkeys(t2["row"]) if r not in SEEDS["hms"][1:]]:
             cells = []
             for col in cols:
-                if row == "hms" and len(set(SEEDS["hms"]) & set(t2["row"])) > 1:
+                if row == "hms" and seeded:
                     v = [float(t2[(t2.row == n) & (t2.column == col)]["mean_actions"].iloc[0])
                          for n in SEEDS["hms"] if ((t2.row == n) & (t2.column == col)).any()]
                     cells.append(_seeds(v) if v else "")
