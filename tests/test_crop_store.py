@@ -145,3 +145,12 @@ def test_a_process_that_finds_the_store_being_written_waits_and_reads_it(dataset
     waiter.join(timeout=30)
     assert waiter.exitcode == 0
     assert inode_seen == inode == path.stat().st_ino and n == len(np.load(path, mmap_mode="r"))
+
+
+def test_rows_read_the_same_without_preadv(tmp_path, monkeypatch):
+    """Where the OS has no preadv (macOS before 11), the rows come through pread: the same bytes."""
+    crops = np.random.default_rng(1).integers(0, 256, size=(20, 8, 8, 3), dtype=np.uint8)
+    path = tmp_path / "crops_train.npy"
+    np.save(path, crops)
+    monkeypatch.delattr(os, "preadv", raising=False)
+    np.testing.assert_array_equal(np.asarray(CropStore(path)[3:9]), crops[3:9])

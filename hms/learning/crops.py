@@ -80,7 +80,12 @@ class CropStore:
         view, pos = memoryview(out).cast("B"), self.offset + start * self.row_bytes
         done = 0
         while done < len(view):
-            n = os.preadv(self._fd, [view[done:]], pos + done)
+            if hasattr(os, "preadv"):  # into the array itself (Linux)
+                n = os.preadv(self._fd, [view[done:]], pos + done)
+            else:  # macOS before 11: a copy of the bytes read
+                chunk = os.pread(self._fd, len(view) - done, pos + done)
+                n = len(chunk)
+                view[done : done + n] = chunk
             if n <= 0:
                 raise ValueError(f"{self.path} is shorter than its header says; delete it and rerun trained_models")
             done += n
