@@ -126,4 +126,9 @@ def test_the_passes_script_reruns_the_search_it_splits(ci_run, ci_profile):
     assert passes._off_path(steps) == (4, 4)
     actions, n_passes = passes.rerun(ci_profile, "oracle", "hms", None, give_up=False)
     assert (n_passes == 1).all() and np.isfinite(actions).all()
+    # a threshold of 1.0 gives every shelf up at once: more than one pass in every episode,
+    # unless the give-up is off (the rerun's switch does switch it off)
+    strict = ci_profile.model_copy(update={"search": ci_profile.search.model_copy(update={"initial_threshold": 1.0})})
+    assert (passes.rerun(strict, "oracle", "hms", None, give_up=True)[1] > 1).all()
+    assert (passes.rerun(strict, "oracle", "hms", None, give_up=False)[1] == 1).all()
     assert "| all | 100.0 |" in passes.report("ci", "oracle x hms", no_give_up=False, object_model=None)

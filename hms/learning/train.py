@@ -115,7 +115,7 @@ def _attach_pooled(graphs: list[GraphFeatures], config: ModelConfig, info: Datas
         enc = CropEncoder(config.backbone, config.image_size, frozen=True).to(device)
         crops = CropSequence([g.obj_crop for g in graphs if g.obj_crop is not None])  # no copy of them all
         # float16 as the cache stores them: a run that computes them trains on the values a later
-        # run reads back, and they take half the memory (0.3 GB on paper, not 0.6)
+        # run reads back, and they take half the memory (0.3 GB on paper, not 0.6: computed)
         feats = backbone_features(enc, crops, batch, progress, dtype=torch.float16).numpy()
         if cache is not None:
             save_npz(cache, {"fingerprint": np.array(info.fingerprint), "backbone": np.array(config.backbone),
