@@ -201,6 +201,12 @@ def cmd_run(args) -> int:
     instance = _instance(profile.name)
     for run_id in fail_abandoned_runs(instance):
         print(f"hms run: run {run_id} was killed (its process is gone); marked failed", file=sys.stderr)
+    from hms.core.forkserver import start
+
+    # the workers' fork server imports its libraries while the first stage starts; torch and
+    # MLflow only when a stage that trains or searches is selected
+    learning = {"trained_models", "search_episodes"}
+    start(learning=selection is None or any(k.to_user_string() in learning for k in keys))
     result = run_defs.resolve_job_def(job_name).execute_in_process(
         instance=instance,
         run_config={"loggers": {"console": {"config": {"log_level": log_level}}}},
@@ -417,7 +423,7 @@ def cmd_mlflow(args) -> int:
     # which is also the working directory of the server: nothing relative lands elsewhere
     cmd = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri, "--default-artifact-root",
            artifacts.as_uri(), "--artifacts-destination", artifacts.as_uri(), "--host", "127.0.0.1",
-           "--port", str(args.port)]
+           "--port", str(args.port), "--workers", "1"]  # one user's UI: MLflow's 4 took 14.8 s to start, 1 took 8.6
     print(f"hms mlflow: MLflow UI of profile {profile.name} on http://127.0.0.1:{args.port} "
           "(Ctrl-C or SIGTERM stops it)", file=sys.stderr)
     return _serve(cmd, child_env(profile.name), cwd=folder)

@@ -164,11 +164,38 @@ def _suite_runs(before: dict, after: dict, pid: int | None = None, root: Path | 
     return out
 
 
+#: the tests that take longest (18-150 s each in the suite of 2026-12-21, 2 workers): under
+#: pytest-xdist they start first within their group, so that no worker is left with one of them at
+#: the end while the other idles. A scheduling hint only: a name missing here changes the order,
+#: never what runs.
+LONG_TESTS = (
+    "test_learned_files.py::test_training_gives_the_same_bytes_twice",
+    "test_learned_files.py::test_two_ci_runs_give_the_same_bytes",
+    "test_faults.py::test_kill_9_at_three_points",
+    "test_home.py::test_servers_leave_home_alone_and_stop_with_hms",
+    "test_learned_files.py::test_every_fault_is_found",
+    "test_browser.py::",
+    "test_learned_files.py::test_a_kill_between_a_checkpoint_and_its_record",
+    "test_determinism.py::test_outputs_do_not_depend_on_shard_size_or_workers",
+    "test_faults.py::test_shrinking_a_profile",
+    "test_evaluation_faults.py::test_kill_9_mid_evaluation",
+    "test_search_pipeline.py::test_carried_thresholds",
+    "test_search_pipeline.py::test_the_evaluation_does_not_depend_on_shard_size",
+    "test_instances.py::test_a_run_goes_to_its_profiles_instance",
+    "test_inputs.py::test_dev_serves_the_ui",
+)
+
+
+def _long(item) -> bool:
+    return any(name in item.nodeid for name in LONG_TESTS)
+
+
 def pytest_collection_modifyitems(config, items):
-    """Under pytest-xdist, the tests that need the ci run go last (in their order): while the
-    first worker materialises it, the others run the rest instead of waiting for it."""
+    """Under pytest-xdist, the tests that need the ci run go last: while the first worker
+    materialises it, the others run the rest instead of waiting for it. Within each group the
+    long ones go first (the rest in their order)."""
     if os.environ.get("PYTEST_XDIST_WORKER"):
-        items.sort(key=lambda item: "ci_run" in getattr(item, "fixturenames", ()))
+        items.sort(key=lambda item: ("ci_run" in getattr(item, "fixturenames", ()), not _long(item)))
 
 
 def pytest_sessionstart(session):

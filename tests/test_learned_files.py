@@ -39,9 +39,11 @@ def _train(dataset: Path, ckpt: Path, features: Path, slow: float = 0.0) -> subp
 
 
 def test_training_gives_the_same_bytes_twice_beside_a_busy_core_and_after_a_kill_9(ci_run, runs_dir, tmp_path):
-    """300 steps of the quick schedule: plain, beside a process that keeps one core busy, and killed
-    after its third epoch then rerun: three byte-identical checkpoints. (With two torch threads
-    the loss parted within 32-238 steps under such a load: docs/ARCHITECTURE.md.)"""
+    """300 steps of the quick schedule: plain, and beside a process that keeps one core busy,
+    killed after its third epoch then rerun (still beside the busy core): two byte-identical
+    checkpoints. Every step of the second ran under the load, half of them after a resume. (With
+    two torch threads the loss parted within 32-238 steps under such a load:
+    docs/ARCHITECTURE.md.)"""
     from hms.learning.train import resume_path
 
     dataset, features = runs_dir / "ci" / "dataset", tmp_path / "features"
@@ -49,37 +51,33 @@ def test_training_gives_the_same_bytes_twice_beside_a_busy_core_and_after_a_kill
     p = _train(dataset, plain, features)
     assert p.wait(timeout=600) == 0, p.stderr.read()[-2000:]
 
-    loaded = tmp_path / "loaded.pt"
+    killed = tmp_path / "killed.pt"
     busy = subprocess.Popen([sys.executable, "-c", BUSY])
     try:
-        p = _train(dataset, loaded, features)
-        assert p.wait(timeout=600) == 0, p.stderr.read()[-2000:]
+        p = _train(dataset, killed, features, slow=0.2)  # slowed after step 160: killed between epochs 3 and 6
+        state = resume_path(killed)
+        deadline = time.monotonic() + 600
+        while time.monotonic() < deadline and p.poll() is None:
+            try:
+                import torch
+
+                if torch.load(state, map_location="cpu", weights_only=True)["step"] >= 150:
+                    break
+            except Exception:
+                pass
+            time.sleep(0.2)
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait(timeout=30)
+        assert not killed.exists() and state.exists()
+        p = _train(dataset, killed, features)
+        out, err = p.communicate(timeout=600)
     finally:
         busy.kill()
         busy.wait()
-
-    killed = tmp_path / "killed.pt"
-    p = _train(dataset, killed, features, slow=0.2)  # slowed after step 160: killed between epochs 3 and 6
-    state = resume_path(killed)
-    deadline = time.monotonic() + 600
-    while time.monotonic() < deadline and p.poll() is None:
-        try:
-            import torch
-
-            if torch.load(state, map_location="cpu", weights_only=True)["step"] >= 150:
-                break
-        except Exception:
-            pass
-        time.sleep(0.2)
-    os.killpg(p.pid, signal.SIGKILL)
-    p.wait(timeout=30)
-    assert not killed.exists() and state.exists()
-    p = _train(dataset, killed, features)
-    out, err = p.communicate(timeout=600)
     assert p.returncode == 0, err[-2000:]
     assert int(out.split()[0]) > 150  # it resumed, not started over
 
-    assert plain.read_bytes() == loaded.read_bytes() == killed.read_bytes()
+    assert plain.read_bytes() == killed.read_bytes()
 
 
 def test_a_checkpoints_bytes_depend_on_its_contents_only(tmp_path):

@@ -81,3 +81,80 @@ def test_hms_run_attaches_the_hooks(monkeypatch, runs_dir):
     with pytest.raises(SystemExit):
         cli.main(["run", "--profile", "ci", "--select", "object_library"])
     assert RUN_HOOKS <= seen["hooks"]
+
+
+#: 40 synthetic episodes of 60 steps (a 20 kB image each), written as Rerun recordings in this
+#: process (``here``) or in a forked child (``apart``); prints the resident memory's growth in MB
+RECORDINGS_SCRIPT = """
+import gc, sys
+import numpy as np, psutil
+from pathlib import Path
+from hms.core.memory import release_memory
+from hms.episodes.rerun_log import write_rrd, write_rrds_apart
+from hms.episodes.timeline import Detection, Step, Timeline
+from hms.search.env import Action
+
+out, mode = Path(sys.argv[1]), sys.argv[2]
+rng = np.random.default_rng(0)
+places = [("r0", "kitchen", 0, None)] + [(f"r0/c{i}", "cabinet", 1, "r0") for i in range(20)]
+
+def timeline(k):
+    tl = Timeline(f"house_{k}", "o1", "a red box", "r0/c0/s0", "hms", "hms", places, (64, 48))
+    for i in range(60):
+        st = Step(i + 1, Action(i + 1, "look_shelf", "r0/c0", "cabinet", 0.5), "r0", "r0/c0", "r0/c0/s0",
+                  ["r0", "r0/c0"], {p[0]: float(rng.random()) for p in places},
+                  detections=[Detection(f"o{j}", "box", (0.5, 0.5, 0.1, 0.1)) for j in range(8)],
+                  object_scores={f"o{j}": 0.3 for j in range(8)}, image=rng.bytes(20000))
+        tl.steps.append(st)
+    return tl
+
+def rss():
+    gc.collect(); release_memory()
+    return psutil.Process().memory_info().rss / 2**20
+
+write_rrd(timeline(-1), out / "warm.rrd")  # the library's own first-use memory, in both modes
+base = rss()
+items = [(timeline(k), out / f"ep{k}.rrd") for k in range(40)]
+if mode == "apart":
+    write_rrds_apart(items)
+else:
+    for tl, path in items:
+        write_rrd(tl, path)
+del items
+print(round(rss() - base, 1))
+"""
+
+
+def test_a_search_worker_keeps_nothing_of_the_recordings_it_wrote(tmp_path):
+    """Rerun's SDK keeps memory of every recording a process made until it exits (the control,
+    written here); written in a forked child (``write_rrds_apart``, as the search worker does),
+    the worker keeps none of it, and the files are the same recordings."""
+    import subprocess
+    import sys
+
+    grown = {}
+    for mode in ("here", "apart"):
+        out = tmp_path / mode
+        out.mkdir()
+        proc = subprocess.run([sys.executable, "-c", RECORDINGS_SCRIPT, str(out), mode], capture_output=True,
+                              text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        grown[mode] = float(proc.stdout.split()[-1])
+        assert len(list(out.glob("ep*.rrd"))) == 40
+    assert grown["here"] > 40, f"the control: written here, the recordings stay resident ({grown})"
+    assert grown["apart"] < 0.2 * grown["here"], grown
+    for k in range(40):  # the same recordings: Rerun's bytes vary from write to write (ids), not their size
+        here, apart = ((tmp_path / mode / f"ep{k}.rrd").stat().st_size for mode in ("here", "apart"))
+        assert abs(here - apart) < 0.001 * here, (k, here, apart)
+    print(grown)
+
+
+def test_a_recording_that_cannot_be_written_apart_is_named_with_its_error(tmp_path):
+    from hms.episodes.rerun_log import write_rrds_apart
+    from hms.episodes.timeline import Timeline
+
+    (tmp_path / "file").write_text("")
+    tl = Timeline("h", "o", "d", "s", "hms", "hms", [("r0", "kitchen", 0, None)], (4, 4))
+    with pytest.raises(OSError) as e:
+        write_rrds_apart([(tl, tmp_path / "file" / "ep.rrd")])  # a folder that is a file
+    assert e.value.errno is not None and "file" in str(e.value)

@@ -11,10 +11,9 @@ from __future__ import annotations
 
 import hashlib
 import json
-import multiprocessing as mp
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -388,8 +387,9 @@ def run_shards(
                 if progress:
                     progress(done, total, s.name)
         else:
-            ctx = mp.get_context("spawn")  # no inherited pybullet or Dagster state
-            with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
+            from hms.core.forkserver import process_pool
+
+            with process_pool(min(workers, len(todo))) as pool:  # no inherited pybullet or Dagster state
                 futures = {pool.submit(_run_one, worker, s): s for s in todo}
                 for fut in as_completed(futures):
                     s = futures[fut]

@@ -6,6 +6,12 @@ the actions as a text log. Timeline ``action``: step ``k`` is the state after th
 
 Rerun gives every chunk a time-based random id, so two writes of the same episode differ in
 those ids (and only there): the MCAP file is the byte-reproducible record.
+
+Rerun's SDK (0.41) keeps memory of every recording a process made until the process exits:
+3.1-4.4 MB per recording of 60 steps, with or without a blueprint, saved or streamed, the heap
+trimmed (this VM, 2026-12-21), and ~30 MB per search shard of ``paper``. A search worker lives
+through dozens of shards, so :func:`write_rrds_apart` writes a shard's recordings in a child
+process forked for them, which gives all of it back when it exits.
 """
 
 from __future__ import annotations
@@ -23,6 +29,47 @@ def _rgb255(score: float | None) -> tuple[int, int, int]:
     from hms.search.figures import score_colour
 
     return (150, 150, 150) if score is None else score_colour(score)
+
+
+def _write_all(items: list[tuple[Timeline, Path]], conn) -> None:
+    try:
+        for tl, path in items:
+            write_rrd(tl, path)
+        conn.send(None)
+    except BaseException as e:  # back to the parent as what it was: an OSError keeps its errno and file
+        conn.send((e.errno, e.strerror, e.filename) if isinstance(e, OSError) else (None, f"{type(e).__name__}: {e}", None))
+    finally:
+        conn.close()
+
+
+def write_rrds_apart(items: list[tuple[Timeline, Path]]) -> None:
+    """``write_rrd`` of every (timeline, path), in a child process forked for them (where the
+    system has ``fork``; else here). The child's error is raised here: an OSError (a full disk)
+    as an OSError with its errno, anything else as a RuntimeError."""
+    if not items:
+        return
+    if not hasattr(os, "fork"):
+        for tl, path in items:
+            write_rrd(tl, path)
+        return
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork")  # the timelines are this process's memory: nothing to send
+    parent_end, child_end = ctx.Pipe(duplex=False)
+    child = ctx.Process(target=_write_all, args=(items, child_end), daemon=True)
+    child.start()
+    child_end.close()
+    try:
+        error = parent_end.recv()
+    except EOFError:  # the child died without a word (killed)
+        error = (None, "the process writing them died", None)
+    child.join()
+    parent_end.close()
+    if error is not None or child.exitcode != 0:
+        errno, message, filename = error or (None, f"exit status {child.exitcode}", None)
+        if errno is not None:
+            raise OSError(errno, message, filename)
+        raise RuntimeError(f"writing the Rerun recordings {items[0][1]} and {len(items) - 1} more: {message}")
 
 
 def write_rrd(tl: Timeline, path: Path) -> Path:

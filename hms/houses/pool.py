@@ -1,4 +1,4 @@
-"""Spawned processes that share the per-shelf work of the asset checks.
+"""Worker processes (:mod:`hms.core.forkserver`) that share the per-shelf work of the asset checks.
 
 A :class:`ShelfPool` is started once for a library and profile and passed to every check that
 rebuilds or reads shelves (placements, supports, rest, observations); ``pool_map`` gives exactly
@@ -29,7 +29,7 @@ def _pool_call(fn, chunk):
 
 
 class ShelfPool:
-    """Spawned processes that do the per-shelf work of the checks (``check_placements``,
+    """Worker processes that do the per-shelf work of the checks (``check_placements``,
     ``check_supports``, ``check_at_rest``, ``check_observations``) for one library and profile,
     started at once (they start while the caller reads the houses) and shared by every check it is
     passed to. ``map`` gives exactly what one process would, in the same order: the shelves are
@@ -40,11 +40,9 @@ class ShelfPool:
         self.workers, self.library, self.profile = workers, library, profile
         self._executor = None
         if workers > 1:
-            import multiprocessing as mp
-            from concurrent.futures import ProcessPoolExecutor
+            from hms.core.forkserver import process_pool
 
-            self._executor = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                                                 initializer=_pool_init, initargs=(library, profile))
+            self._executor = process_pool(workers, initializer=_pool_init, initargs=(library, profile))
             for _ in range(workers):  # spawns every process now (they are started on demand)
                 self._executor.submit(_pool_ready)
 

@@ -14,9 +14,10 @@ Why a process per model, not one process for the stage:
 
 A task is a module-level function ``fn(task, emit)``; ``emit(event)`` sends a picklable event
 (progress) back to the parent, which hands it to ``on_event`` in its own thread (the Dagster
-log and the terminal's bars are the parent's). Processes are spawned, not forked: no inherited
-Dagster or MLflow state. A child whose parent is gone (killed with kill -9) exits instead of
-training on unseen: it looks for its parent twice a second.
+log and the terminal's bars are the parent's). Processes come from the fork server
+(:mod:`hms.core.forkserver`): torch and MLflow already imported, no inherited Dagster or MLflow
+state. A child whose parent is gone (killed with kill -9) exits instead of training on unseen: it
+looks for its parent twice a second.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import os
 import queue
 import threading
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, Hashable, TypeVar
 
@@ -36,10 +37,22 @@ Task = TypeVar("Task", bound=Hashable)
 _EVENTS: "mp.Queue | None" = None
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def _watch_parent(parent: int) -> None:
-    """Exit when the parent is gone (its pid is no longer ours' parent)."""
+    """Exit when the parent is gone: the process that started the pool no longer exists, or the
+    fork server that forked us is gone (it exits with the parent: we are handed to init)."""
+    server = os.getppid()
     while True:
-        if os.getppid() != parent:
+        if os.getppid() != server or not _alive(parent):
             os._exit(1)
         time.sleep(0.5)
 
@@ -61,14 +74,15 @@ def _run_task(fn: Callable, task):
 
 def run_in_processes(tasks: list[Task], fn: Callable[[Task, Callable], object], processes: int,
                      on_event: Callable[[object], None] | None = None, what: str = "task") -> dict[Task, object]:
-    """``{task: fn(task, emit)}``, each task in a fresh spawned process, ``processes`` at a time,
+    """``{task: fn(task, emit)}``, each task in a fresh process, ``processes`` at a time,
     started in the order given. A task that raises stops the others from starting and its error
     is raised here (a running sibling finishes first: its files stay valid); a process that dies
     (killed, out of memory) raises a RuntimeError naming the ``what`` in flight."""
     if not tasks:
         return {}
-    ctx = mp.get_context("spawn")
-    events = ctx.Queue()
+    from hms.core.forkserver import process_pool, worker_context
+
+    events = worker_context().Queue()
     results: dict[Task, object] = {}
 
     def drain(block: float) -> None:
@@ -81,8 +95,8 @@ def run_in_processes(tasks: list[Task], fn: Callable[[Task, Callable], object], 
         except queue.Empty:
             pass
 
-    with ProcessPoolExecutor(max_workers=max(1, min(processes, len(tasks))), mp_context=ctx,
-                             initializer=_child_init, initargs=(events, os.getpid()), max_tasks_per_child=1) as pool:
+    with process_pool(max(1, min(processes, len(tasks))), initializer=_child_init, initargs=(events, os.getpid()),
+                      max_tasks_per_child=1) as pool:
         futures = {pool.submit(_run_task, fn, t): t for t in tasks}
         pending = set(futures)
         try:

@@ -38,6 +38,9 @@ from hms.core.shards import FILES, Shard, StageResult, kept_file, run_shards
 SEARCH_FILES = ("figures/example_*.png", "episodes/*/*.mcap", "episodes/*/*.rrd")
 #: pairs whose episodes are always logged, whatever ``search.log_pairs`` says
 ALWAYS_LOGGED = ("hms x hms", "oracle x oracle")
+#: the most episode recordings a search worker holds before writing them (in a child process:
+#: :func:`hms.episodes.rerun_log.write_rrds_apart`)
+RECORDINGS_AT_ONCE = 64
 #: encoder of each non-model container policy that reads text vectors
 POLICY_TEXT = {"word_vector": "glove", "most_likely_inferred": "glove", "sentence_similarity": "minilm"}
 
@@ -216,7 +219,17 @@ def _search_worker(shard: Shard) -> dict:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the same floats whatever the machine's core count
     episodes, figures, logs = [], [], []
+    recordings: list = []  # (timeline, .rrd path) not yet written
     stats: Counter = Counter()
+
+    def write_recordings() -> None:
+        from hms.episodes.rerun_log import write_rrds_apart
+
+        t_log = time.perf_counter()
+        write_rrds_apart(recordings)  # in a child process: Rerun keeps what a recording held
+        stats["seconds/log_writing"] += time.perf_counter() - t_log
+        recordings.clear()
+
     t0 = time.perf_counter()
     try:
         for path in shard.inputs[:n_houses]:
@@ -258,7 +271,6 @@ def _search_worker(shard: Shard) -> dict:
                 if recorder is not None:
                     from hms.episodes.index import log_paths
                     from hms.episodes.mcap_log import write_mcap
-                    from hms.episodes.rerun_log import write_rrd
 
                     t_log = time.perf_counter()
                     mcap, rrd = log_paths(profile, house.id, row, col)
@@ -267,13 +279,14 @@ def _search_worker(shard: Shard) -> dict:
                     if not kept_file(mcap):
                         write_mcap(recorder.timeline, mcap)
                     if not kept_file(rrd):
-                        write_rrd(recorder.timeline, rrd)
+                        recordings.append((recorder.timeline, rrd))
                     logs += [mcap, rrd]
                     stats["logged_episodes"] += 1
                     stats["log_bytes/mcap"] += mcap.stat().st_size
-                    stats["log_bytes/rrd"] += rrd.stat().st_size
                     # the recorder's time inside the search is in seconds/row/col; this is the writing
                     stats["seconds/log_writing"] += time.perf_counter() - t_log
+                    if len(recordings) >= RECORDINGS_AT_ONCE:
+                        write_recordings()
                 episodes.append({
                     "house": house.id, "index": house.index, "target": house.target,
                     "description": data.target.description, "row": row, "column": col,
@@ -291,8 +304,10 @@ def _search_worker(shard: Shard) -> dict:
                     example_figure(data, first_view, out)
                     figures.append(out)
             stats["houses"] += 1
+        write_recordings()
     finally:
         torch.set_num_threads(threads)
+    stats["log_bytes/rrd"] += sum(p.stat().st_size for p in logs if p.suffix == ".rrd")
     stats["seconds"] = time.perf_counter() - t0
     meta = {"stage": "search", "shard": shard.index, "profile": profile.name, "rows": list(plan.rows),
             "columns": list(plan.columns), "input_digest": shard.input_digest()}

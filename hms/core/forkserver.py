@@ -1,0 +1,87 @@
+"""Worker processes forked from a clean server that has imported the heavy libraries once.
+
+Definitions:
+
+- *spawned* process: a fresh interpreter that imports everything it needs itself.
+- *fork server*: one clean process, started by the first pool that needs it, that imports
+  :data:`PRELOAD` and then forks every worker process asked for (multiprocessing's
+  ``forkserver`` start method). A worker starts with those modules already imported, and with
+  nothing else of the parent's: no Dagster, MLflow or pybullet state, as with a spawned process.
+- *preload*: the modules the server imports before its first fork.
+
+Why: a spawned training process spends ~8 s importing before its first step (measured on this
+2-core VM, ci profile, 2026-12-21: torch 1.9 s, ``torch._dynamo`` 1.8 s at the optimizer's
+construction, MLflow and its store 4.6 s, against ~1 s of training), and every stage's shard
+workers pay their own imports again. A forked worker pays none of it, and the pages of the
+libraries it did not change stay shared with the server and its siblings.
+
+What a worker still needs from the parent, it is given at the pool's start (:func:`process_pool`):
+the parent's environment *now* (the server was started with the environment of its first use,
+and ``HMS_RUNS`` or the tests' settings may have changed since); the working directory and
+``sys.path`` come with multiprocessing's own preparation data, as for spawned processes.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from concurrent.futures import ProcessPoolExecutor
+from typing import Callable
+
+#: what every kind of worker imports: the generation's shards and the checks' shelf pools
+GENERATION_PRELOAD = (
+    "numpy",
+    "pybullet",
+    "hms.houses.workers",
+    "hms.physics.stage",
+    "hms.vision.stage",
+)
+#: what the training processes and the search workers import besides
+LEARNING_PRELOAD = (
+    "torch",
+    "torch._dynamo",  # imported by the optimizer's first construction: 1.8 s
+    "mlflow",
+    "hms.learning.train",
+    "hms.learning.tracking",
+    "hms.search.evaluate",
+    "hms.search.policies",
+)
+#: what the server imports before its first fork, unless :func:`start` said otherwise; a module
+#: that fails to import is skipped by multiprocessing (the worker imports it itself)
+PRELOAD = GENERATION_PRELOAD + LEARNING_PRELOAD
+
+
+def start(learning: bool = True) -> None:
+    """Start the fork server now, in the background: it imports its preload while the caller
+    goes on (``hms run`` calls this before its first stage), so the first pool finds it ready.
+    With ``learning`` False (a run of the generation stages only) it leaves torch and MLflow
+    out: 6 s of imports that no worker of such a run needs. Once started, the server keeps its
+    preload for the life of this process."""
+    from multiprocessing import forkserver
+
+    worker_context(GENERATION_PRELOAD + (LEARNING_PRELOAD if learning else ()))
+    forkserver.ensure_running()
+
+
+def worker_context(preload: tuple[str, ...] = PRELOAD):
+    """The multiprocessing context of every worker pool: the fork server, importing ``preload``
+    if this call is the one that starts it."""
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(list(preload))  # read when the server starts (its first use), else ignored
+    return ctx
+
+
+def _start_worker(env: dict[str, str], initializer: Callable | None, initargs: tuple) -> None:
+    os.environ.clear()
+    os.environ.update(env)
+    if initializer is not None:
+        initializer(*initargs)
+
+
+def process_pool(max_workers: int, initializer: Callable | None = None, initargs: tuple = (),
+                 max_tasks_per_child: int | None = None) -> ProcessPoolExecutor:
+    """A ProcessPoolExecutor whose workers come from the fork server, each with the caller's
+    environment of now, then ``initializer(*initargs)``."""
+    return ProcessPoolExecutor(max_workers=max_workers, mp_context=worker_context(), initializer=_start_worker,
+                               initargs=(dict(os.environ), initializer, initargs),
+                               max_tasks_per_child=max_tasks_per_child)

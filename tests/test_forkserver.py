@@ -1,0 +1,65 @@
+"""Worker processes come from a fork server (hms.core.forkserver): the heavy libraries already
+imported, nothing of the parent's state, and the parent's environment as it is when the pool
+starts (not as it was when the server started)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+
+from hms.core.forkserver import process_pool
+
+
+def _state(_: int) -> dict:
+    return {"pid": os.getpid(), "ppid": os.getppid(), "setting": os.environ.get("HMS_FORKSERVER_TEST"),
+            "torch": "torch" in sys.modules, "pybullet": "pybullet" in sys.modules,
+            "dagster": "dagster" in sys.modules, "marker": "tests._parent_only_marker" in sys.modules,
+            "cwd": os.getcwd()}
+
+
+def test_workers_have_the_preload_the_parents_environment_of_now_and_none_of_its_state(tmp_path, monkeypatch):
+    import dagster  # noqa: F401  (imported here: a worker must not inherit it)
+
+    sys.modules["tests._parent_only_marker"] = sys  # parent-only state: a forked copy of us would have it
+    try:
+        monkeypatch.setenv("HMS_FORKSERVER_TEST", "first")
+        with process_pool(2) as pool:
+            first = list(pool.map(_state, range(2)))
+        monkeypatch.setenv("HMS_FORKSERVER_TEST", "second")  # the server runs on with the old environment
+        monkeypatch.chdir(tmp_path)
+        with process_pool(1) as pool:
+            (second,) = list(pool.map(_state, range(1)))
+    finally:
+        del sys.modules["tests._parent_only_marker"]
+    for s in (*first, second):
+        assert s["pid"] != os.getpid() and s["ppid"] != os.getpid()  # forked by the server, not by us
+        assert s["torch"] and s["pybullet"]  # imported before the task asked for them
+        assert not s["dagster"] and not s["marker"]
+    assert [s["setting"] for s in first] == ["first", "first"] and second["setting"] == "second"
+    assert second["cwd"] == str(tmp_path)
+    assert len({s["ppid"] for s in (*first, second)}) == 1  # one server for both pools
+
+
+def test_a_generation_run_starts_the_server_without_torch(tmp_path):
+    """``start(learning=False)`` (a generation-only ``hms run``): the server imports no torch."""
+    probe = tmp_path / "probe.py"
+    probe.write_text(textwrap.dedent("""
+        import sys
+        from hms.core.forkserver import process_pool, start
+
+        def seen(_):
+            return "torch" in sys.modules, "pybullet" in sys.modules
+
+        if __name__ == "__main__":
+            start(learning=sys.argv[1] == "1")
+            with process_pool(1) as pool:
+                print(*pool.map(seen, [0]))
+    """))
+    out = {}
+    for learning in ("0", "1"):
+        proc = subprocess.run([sys.executable, str(probe), learning], capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        out[learning] = proc.stdout.strip()
+    assert out == {"0": "(False, True)", "1": "(True, True)"}
