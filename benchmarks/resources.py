@@ -4,8 +4,8 @@
 
 Runs ``hms run --profile P --no-progress --log-level DEBUG`` and samples, once a second, the
 resident set (RSS) of every process in its tree (psutil): the ``hms run`` process itself (Dagster,
-the assets' own work: training, Table I, checks) and the spawned shard workers and training
-processes. The whole tree is given two ways: the RSS summed, which counts a page that several
+the assets' own work: training, Table I, checks), the fork server (:mod:`hms.core.forkserver`)
+and the shard workers and training processes it forks. The whole tree is given two ways: the RSS summed, which counts a page that several
 processes share (the libraries each maps, the crop store the image models map,
 :mod:`hms.learning.crops`) once per process; and the PSS summed (proportional set size, from
 ``/proc/<pid>/smaps_rollup``), which splits each shared page among the processes that map it, so
@@ -45,6 +45,8 @@ def _kind(p: psutil.Process, main_pid: int) -> str:
         return "other"
     if "resource_tracker" in cmd:
         return "other"
+    if "forkserver" in cmd and p.ppid() == main_pid:
+        return "server"  # the fork server (hms.core.forkserver): its workers are its children
     if "spawn_main" in cmd or "forkserver" in cmd:
         return "worker"
     return "other"
@@ -131,11 +133,12 @@ def main() -> None:
 
     mb = 1 << 20
     print(f"\nhms run --profile {args.profile}: exit {rc}, {wall / 60:.1f} min wall, sampled every {args.interval:g} s\n")
-    print("| stage | starts at (min) | main process peak MB | one worker peak MB | workers | "
+    print("| stage | starts at (min) | main process peak MB | fork server peak MB | one worker peak MB | workers | "
           "whole tree peak, RSS summed MB | whole tree peak, PSS MB |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for name, s in peaks.items():
         print(f"| {name} | {stage_start.get(name, 0) / 60:.1f} | {s.get('main_peak_rss', 0) / mb:.0f} | "
+              f"{s.get('server_peak_rss', 0) / mb:.0f} | "
               f"{s.get('worker_peak_rss', 0) / mb:.0f} | {int(s.get('workers_at_once', 0))} | "
               f"{s.get('tree_peak_rss', 0) / mb:.0f} | {s.get('tree_peak_pss', 0) / mb:.0f} |")
     print("\n| folder of runs/%s | disk MB |" % args.profile)

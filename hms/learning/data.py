@@ -11,6 +11,7 @@ import hashlib
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
@@ -31,9 +32,15 @@ class DatasetInfo:
 
 def load_split(dataset_dir: Path, split: str) -> list[House]:
     """The scene graphs of ``split`` in the index's order, with targets and observations."""
+    return list(iter_split(dataset_dir, split))
+
+
+def iter_split(dataset_dir: Path, split: str) -> Iterator[House]:
+    """:func:`load_split` one scene graph at a time: for a reader that needs each only once."""
     dataset_dir = Path(dataset_dir)
     index = read_json(dataset_dir / "index.json")
-    return [House.from_dict(read_json(dataset_dir / split / row["file"])) for row in index[split]]
+    for row in index[split]:
+        yield House.from_dict(read_json(dataset_dir / split / row["file"]))
 
 
 def dataset_info(dataset_dir: Path) -> DatasetInfo:

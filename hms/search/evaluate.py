@@ -316,16 +316,18 @@ def _search_worker(shard: Shard) -> dict:
 
 
 def ensure_text_vectors(profile: Profile, encoders: list[str]) -> None:
-    """Every text of the dataset in the profile's text caches (the workers only read them)."""
-    from hms.learning.data import SPLITS, load_split
-    from hms.learning.text import build_text_vectors
+    """Every text of the dataset in the profile's text caches (the workers only read them). The
+    scene graphs are read one at a time for their texts: this is ``hms run``'s own process, which
+    keeps what it held through the search (all 1,500 of ``paper`` at once held ~300 MB)."""
+    from hms.learning.data import SPLITS, iter_split
+    from hms.learning.text import dataset_texts, text_vectors
 
-    root = profile.paths.root
-    houses = None
+    if not encoders:
+        return
+    dataset = profile.paths.root / "dataset"
+    texts = dataset_texts(h for s in SPLITS for h in iter_split(dataset, s))
     for enc in encoders:
-        if houses is None:
-            houses = [h for s in SPLITS for h in load_split(root / "dataset", s)]
-        build_text_vectors(houses, enc, root / "features" / f"text_{enc}.npz")
+        text_vectors(texts, enc, profile.paths.root / "features" / f"text_{enc}.npz")
 
 
 def run_evaluation(profile: Profile, progress: Callable[[int, int, str], None] | None = None) -> StageResult:
