@@ -81,6 +81,17 @@ def ci_run(ci_profile, runs_dir, tmp_path_factory):
     yield ExecuteInProcessResult(all_events, run, None, job_def=None)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _ci_run_first_on_one_worker(request):
+    """Under pytest-xdist, the first worker (gw0) materialises the ci run before its first test,
+    while the others run the tests that do not need it (they go first: see
+    ``pytest_collection_modifyitems``); a worker that gets to a test needing it later finds it
+    made, instead of one materialising it late while the others wait."""
+    if os.environ.get("PYTEST_XDIST_WORKER") == "gw0" and any(
+            "ci_run" in getattr(item, "fixturenames", ()) for item in request.session.items):
+        request.getfixturevalue("ci_run")
+
+
 @pytest.fixture(scope="session")
 def ci_library(ci_run, ci_profile):
     from hms.objects.stage import load_library
