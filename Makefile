@@ -2,7 +2,8 @@
 #   make quick   install into .venv (with the real-mesh sources), then run the whole pipeline on
 #                the quick profile
 #   make test    install into .venv (with test extras), then run the test suite (ci profile), one
-#                pytest-xdist worker per core (at most 4)
+#                pytest-xdist worker per core (at most 4), handed at most two tests at a time so that
+#                the long ones, which go first (tests/conftest.py), spread over the workers
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
@@ -57,7 +58,7 @@ test: $(STAMP)
 	    echo "no chromium: the browser tests will skip (install it with 'sudo apt-get install chromium')"; \
 	  fi; \
 	fi
-	$(BIN)/python -m pytest -q -n auto --maxprocesses 4
+	$(BIN)/python -m pytest -q -n auto --maxprocesses 4 --maxschedchunk 2
 
 dev: $(STAMP)
 	$(BIN)/hms dev

@@ -290,12 +290,10 @@ def _process_tags() -> dict[str, str]:
 
 
 def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+    from hms.core.forkserver import pid_exists
+
+    if not pid_exists(pid):
         return False
-    except PermissionError:
-        return True
     try:  # a reused pid: alive only if it is still an hms run
         cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
         return b"hms" in cmdline or b"pipeline" in cmdline

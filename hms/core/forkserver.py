@@ -63,6 +63,17 @@ def start(learning: bool = True) -> None:
     forkserver.ensure_running()
 
 
+def pid_exists(pid: int) -> bool:
+    """Whether a process ``pid`` exists (one of another user's counts)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def worker_context(preload: tuple[str, ...] = PRELOAD):
     """The multiprocessing context of every worker pool: the fork server, importing ``preload``
     if this call is the one that starts it."""

@@ -37,22 +37,14 @@ Task = TypeVar("Task", bound=Hashable)
 _EVENTS: "mp.Queue | None" = None
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def _watch_parent(parent: int) -> None:
     """Exit when the parent is gone: the process that started the pool no longer exists, or the
     fork server that forked us is gone (it exits with the parent: we are handed to init)."""
+    from hms.core.forkserver import pid_exists
+
     server = os.getppid()
     while True:
-        if os.getppid() != server or not _alive(parent):
+        if os.getppid() != server or not pid_exists(parent):
             os._exit(1)
         time.sleep(0.5)
 

@@ -180,7 +180,7 @@ class ModelStage:
     m; tested against fresh worlds). Least recently used models are removed beyond ``capacity``.
     Models are keyed by file and modification time, but pybullet caches OBJ parses by file name
     for the process's life: a mesh rewritten in place is seen by new processes only (each stage
-    spawns its workers anew).
+    starts its workers anew, forked from a server that has loaded no mesh).
 
     TinyRenderer keeps state in a body between renders: every render in which the body is visible
     flips it, and the next render of the same pose differs (a pixel or two a colour level off) from
