@@ -35,8 +35,9 @@ def test_workers_have_the_preload_the_parents_environment_of_now_and_none_of_its
         del sys.modules["tests._parent_only_marker"]
     for s in (*first, second):
         assert s["pid"] != os.getpid() and s["ppid"] != os.getpid()  # forked by the server, not by us
-        assert s["torch"] and s["pybullet"]  # imported before the task asked for them
-        assert not s["dagster"] and not s["marker"]
+        assert s["pybullet"]  # imported before the task asked for it (torch too, unless a generation-only
+        # run started this process's server: test_a_generation_run_starts_the_server_without_torch)
+        assert not s["dagster"] and not s["marker"], s
     assert [s["setting"] for s in first] == ["first", "first"] and second["setting"] == "second"
     assert second["cwd"] == str(tmp_path)
     assert len({s["ppid"] for s in (*first, second)}) == 1  # one server for both pools

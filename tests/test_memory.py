@@ -112,15 +112,16 @@ def rss():
     gc.collect(); release_memory()
     return psutil.Process().memory_info().rss / 2**20
 
-write_rrd(timeline(-1), out / "warm.rrd")  # the library's own first-use memory, in both modes
-base = rss()
 items = [(timeline(k), out / f"ep{k}.rrd") for k in range(40)]
+if mode == "here":
+    write_rrd(timeline(-1), out / "warm.rrd")  # Rerun imported and used once: its own first-use memory
+base = rss()
 if mode == "apart":
     write_rrds_apart(items)
+    assert "rerun" not in sys.modules  # as a search worker: Rerun only ever imported in the child
 else:
     for tl, path in items:
         write_rrd(tl, path)
-del items
 print(round(rss() - base, 1))
 """
 
@@ -158,3 +159,26 @@ def test_a_recording_that_cannot_be_written_apart_is_named_with_its_error(tmp_pa
     with pytest.raises(OSError) as e:
         write_rrds_apart([(tl, tmp_path / "file" / "ep.rrd")])  # a folder that is a file
     assert e.value.errno is not None and "file" in str(e.value)
+
+
+def test_recordings_are_written_apart_only_where_the_process_has_not_imported_rerun(tmp_path, monkeypatch):
+    """A process that imported Rerun runs its threads; its fork would have the module without
+    them, so it writes its recordings itself."""
+    import os
+    import sys
+
+    import hms.episodes.rerun_log as rerun_log
+
+    def record_pid(tl, path):
+        path.write_text(str(os.getpid()))
+        return path
+
+    monkeypatch.setattr(rerun_log, "write_rrd", record_pid)
+    for imported in (False, True):
+        if imported:
+            monkeypatch.setitem(sys.modules, "rerun", sys)
+        else:
+            monkeypatch.delitem(sys.modules, "rerun", raising=False)
+        out = tmp_path / f"imported_{imported}.rrd"
+        rerun_log.write_rrds_apart([(None, out)])
+        assert (int(out.read_text()) == os.getpid()) is imported

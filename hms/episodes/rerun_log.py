@@ -17,6 +17,7 @@ process forked for them, which gives all of it back when it exits.
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 from hms.core.io import atomic_path
@@ -43,12 +44,14 @@ def _write_all(items: list[tuple[Timeline, Path]], conn) -> None:
 
 
 def write_rrds_apart(items: list[tuple[Timeline, Path]]) -> None:
-    """``write_rrd`` of every (timeline, path), in a child process forked for them (where the
-    system has ``fork``; else here). The child's error is raised here: an OSError (a full disk)
+    """``write_rrd`` of every (timeline, path), in a child process forked for them (on Linux,
+    where this process has not imported Rerun itself; else here). The child's error is raised here: an OSError (a full disk)
     as an OSError with its errno, anything else as a RuntimeError."""
     if not items:
         return
-    if not hasattr(os, "fork"):
+    # a process that imported Rerun runs its threads: a fork would have the module without them;
+    # macOS's system frameworks are not safe to fork (Python spawns there by default)
+    if not sys.platform.startswith("linux") or "rerun" in sys.modules:
         for tl, path in items:
             write_rrd(tl, path)
         return
