@@ -5,7 +5,8 @@
 Runs ``hms run --profile P --no-progress --log-level DEBUG`` and samples, once a second, the
 resident set (RSS) of every process in its tree (psutil): the ``hms run`` process itself (Dagster,
 the assets' own work: training, Table I, checks), the fork server (:mod:`hms.core.forkserver`)
-and the shard workers and training processes it forks. The whole tree is given two ways: the RSS summed, which counts a page that several
+and the shard workers and training processes it forks. The whole tree is given two ways: the
+RSS summed, which counts a page that several
 processes share (the libraries each maps, the crop store the image models map,
 :mod:`hms.learning.crops`) once per process; and the PSS summed (proportional set size, from
 ``/proc/<pid>/smaps_rollup``), which splits each shared page among the processes that map it, so

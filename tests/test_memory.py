@@ -150,7 +150,7 @@ def test_a_search_worker_keeps_nothing_of_the_recordings_it_wrote(tmp_path):
     print(grown)
 
 
-def test_a_recording_that_cannot_be_written_apart_is_named_with_its_error(tmp_path):
+def test_a_recording_that_cannot_be_written_apart_is_named_with_its_error(tmp_path, monkeypatch):
     from hms.episodes.rerun_log import write_rrds_apart
     from hms.episodes.timeline import Timeline
 
@@ -159,6 +159,14 @@ def test_a_recording_that_cannot_be_written_apart_is_named_with_its_error(tmp_pa
     with pytest.raises(OSError) as e:
         write_rrds_apart([(tl, tmp_path / "file" / "ep.rrd")])  # a folder that is a file
     assert e.value.errno is not None and "file" in str(e.value)
+    import hms.episodes.rerun_log as rerun_log
+
+    def no_errno(tl, path):
+        raise OSError("a writer's own error")
+
+    monkeypatch.setattr(rerun_log, "write_rrd", no_errno)  # the forked child has it too
+    with pytest.raises(RuntimeError, match=r"ep\.rrd and 0 more: OSError: a writer's own error"):
+        write_rrds_apart([(tl, tmp_path / "ep.rrd")])
 
 
 def test_recordings_are_written_apart_only_where_the_process_has_not_imported_rerun(tmp_path, monkeypatch):

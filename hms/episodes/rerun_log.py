@@ -11,7 +11,8 @@ Rerun's SDK (0.41) keeps memory of every recording a process made until the proc
 3.1-4.4 MB per recording of 60 steps, with or without a blueprint, saved or streamed, the heap
 trimmed (this VM, 2026-12-21), and ~30 MB per search shard of ``paper``. A search worker lives
 through dozens of shards, so :func:`write_rrds_apart` writes a shard's recordings in a child
-process forked for them, which gives all of it back when it exits.
+process forked for them, which gives all of it back when it exits (on Linux, in a process that
+has not imported Rerun: elsewhere they are written in the process, and it keeps that memory).
 """
 
 from __future__ import annotations
@@ -32,28 +33,35 @@ def _rgb255(score: float | None) -> tuple[int, int, int]:
     return (150, 150, 150) if score is None else score_colour(score)
 
 
+def _write_here(items: list[tuple[Timeline, Path]]) -> None:
+    for tl, path in items:
+        write_rrd(tl, path)
+
+
 def _write_all(items: list[tuple[Timeline, Path]], conn) -> None:
     try:
-        for tl, path in items:
-            write_rrd(tl, path)
+        _write_here(items)
         conn.send(None)
     except BaseException as e:  # back to the parent as what it was: an OSError keeps its errno and file
-        conn.send((e.errno, e.strerror, e.filename) if isinstance(e, OSError) else (None, f"{type(e).__name__}: {e}", None))
+        if isinstance(e, OSError) and e.errno is not None:
+            conn.send((e.errno, e.strerror, e.filename))
+        else:
+            conn.send((None, f"{type(e).__name__}: {e}", None))
     finally:
         conn.close()
 
 
 def write_rrds_apart(items: list[tuple[Timeline, Path]]) -> None:
     """``write_rrd`` of every (timeline, path), in a child process forked for them (on Linux,
-    where this process has not imported Rerun itself; else here). The child's error is raised here: an OSError (a full disk)
-    as an OSError with its errno, anything else as a RuntimeError."""
+    where this process has not imported Rerun itself; else here). The child's error is raised
+    here: an OSError with an errno (a full disk) as an OSError with that errno, anything else as
+    a RuntimeError naming the first recording."""
     if not items:
         return
     # a process that imported Rerun runs its threads: a fork would have the module without them;
     # macOS's system frameworks are not safe to fork (Python spawns there by default)
     if not sys.platform.startswith("linux") or "rerun" in sys.modules:
-        for tl, path in items:
-            write_rrd(tl, path)
+        _write_here(items)
         return
     import multiprocessing as mp
 
