@@ -695,28 +695,159 @@ def test_unknown_policies_are_refused(house, tiny_models):
         EpisodePolicies("oracle", "hms", env, resources(house), rng)
 
 
-def test_model_scores_are_recomputed_only_when_the_observed_graph_changes(house, tiny_models):
-    model = tiny_models["hms"]
+def _count_scoring(model):
+    """Calls of the model's last level (:meth:`HMSModel.score`): one per shelf scored."""
     calls = []
-    handle = model.register_forward_hook(lambda *a: calls.append(1))
+    score = model.score
+
+    def counted(ctx, b):
+        calls.append(len(b.obj_bbox))
+        return score(ctx, b)
+
+    model.score = counted
+    return calls
+
+
+def test_model_scores_are_recomputed_only_where_the_observed_graph_changes(house, tiny_models):
+    """The places are scored once per house; a shelf again only when its detections change,
+    and a shelf state once per house, whichever episode reaches it first."""
+    model = tiny_models["hms"]
+    calls = _count_scoring(model)
     try:
+        res = resources(house, tiny_models)
         env = SearchEnv(house)
-        pol = EpisodePolicies("hms", "hms", env, resources(house, tiny_models), np.random.default_rng(0))
+        pol = EpisodePolicies("hms", "hms", env, res, np.random.default_rng(0))
         s1 = [pol.place_score(k) for k in house.keys]
         s1b = [pol.place_score(k) for k in house.keys]
-        assert len(calls) == 1 and s1 == s1b
+        assert calls == [0] and s1 == s1b  # the places, no object seen
         _at_s2(env)
         pol.place_score("r0")
         scores = pol.object_scores(T_SHELF, env.detections(T_SHELF))
-        assert len(calls) == 2 and len(scores) == 3 and all(0 <= s <= 1 for s in scores)
+        assert calls == [0, 3] and len(scores) == 3 and all(0 <= s <= 1 for s in scores)
         env.look_shelf(T_SHELF)  # again: the graph is unchanged
         pol.object_scores(T_SHELF, env.detections(T_SHELF))
-        assert len(calls) == 2
+        assert calls == [0, 3]
         env.remove_object("e")
         pol.place_score("r0")
-        assert len(calls) == 3
+        assert calls == [0, 3, 2]
+        # another episode on the house reaches the same states: nothing is computed again
+        for again in (res, resources(house, tiny_models)):
+            env2 = SearchEnv(house)
+            pol2 = EpisodePolicies("hms", "hms", env2, again, np.random.default_rng(0))
+            _at_s2(env2)
+            assert pol2.object_scores(T_SHELF, env2.detections(T_SHELF)) == scores
+            env2.remove_object("e")
+            pol2.place_score("r0")
+        # ... with the same text vectors; with others (new ones, the same values) all again
+        assert calls == [0, 3, 2, 0, 3, 2]
     finally:
-        handle.remove()
+        del model.score
+
+
+def _whole_graph_scores(env: SearchEnv, model, text) -> tuple[dict, dict]:
+    """The model's scores of everything the agent has observed, one forward pass over the whole
+    graph (as before the search scored shelf by shelf)."""
+    import torch
+
+    from hms.learning.batch import collate
+    from hms.learning.features import featurise_house
+    from hms.learning.sampler import full_graph
+
+    target = env.house.target
+    g = featurise_house(env.house, text, with_crops=False, observed=env.observed(), targets=[target])
+    b = collate([g], [full_graph(g, 0, target)], crops="none")
+    with torch.inference_mode():
+        if model.crop_encoder is not None:
+            dets = {d.id: d for k in env.data.shelves for d in (env.detections(k) or [])}
+            b.obj_codes = (model.crop_encoder(crops=torch.from_numpy(np.stack([dets[o].crop for o in g.obj_ids])))
+                           if g.obj_ids else torch.zeros((0, model.config.crop_dim)))
+        s = model(b)
+    return (dict(zip(g.place_keys, torch.sigmoid(s.place_logits).tolist())),
+            dict(zip(g.obj_ids, torch.sigmoid(s.obj_logits).tolist())))
+
+
+@pytest.fixture(scope="module")
+def variant_models():
+    """Untrained models of every variant the search scores with, and the box-area extra."""
+    import torch
+
+    from hms.learning.config import ModelConfig
+    from hms.learning.model import HMSModel
+
+    torch.manual_seed(1)
+    configs = {"hms": ModelConfig(), "hms_context_vector": ModelConfig(variant="context_vector"),
+               "hms_no_message_passing": ModelConfig(variant="no_message_passing"),
+               "hms_no_object_label": ModelConfig(variant="no_object_label"),
+               "hms_no_object_image": ModelConfig(variant="no_object_image"),
+               "hms_box_area": ModelConfig(box_area=True), "hms_minilm": ModelConfig(text_encoder="minilm")}
+    return {name: HMSModel(cfg, pretrained=False).eval() for name, cfg in configs.items()}
+
+
+@pytest.mark.parametrize("name", ["hms", "hms_context_vector", "hms_no_message_passing", "hms_no_object_label",
+                                  "hms_no_object_image", "hms_box_area", "hms_minilm"])
+def test_the_search_scores_are_a_forward_pass_over_the_whole_observed_graph(house, variant_models, name):
+    """Scoring shelf by shelf gives, at every decision of an episode, the scores of every place
+    and every detected object that one forward pass over the whole observed graph gives (to
+    float rounding: the products run over fewer rows)."""
+    import torch
+
+    model = variant_models[name]
+    res = resources(house, variant_models)
+    text = res.text[model.config.text_encoder]
+    compared = []
+
+    def check(env, shelf, dets, scores):
+        m = pol._scores(name)
+        place, objects = _whole_graph_scores(env, model, text)
+        assert m.place.keys() == place.keys()
+        assert {d.id for k in env.data.shelves for d in (env.detections(k) or [])} == objects.keys() == m.objects.keys()
+        assert max(abs(m.place[k] - place[k]) for k in place) < 1e-6
+        assert max(abs(m.objects[k] - objects[k]) for k in objects) < 1e-6
+        assert scores == [m.objects[d.id] for d in dets]
+        compared.append(len(objects))
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for column in ("hms", "nearest"):  # scores each step; removes several before scoring again
+            env = SearchEnv(house)
+            pol = EpisodePolicies(name, column, env, res, np.random.default_rng(0))
+            r = run_search(env, pol, 0.0, 1000, check if column == "hms" else None)
+            assert r.found
+            if column == "nearest":  # the place scores after removals it did not score one by one
+                pol.place_score("r0")
+                check(env, T_SHELF, [], [])
+    finally:
+        torch.set_num_threads(threads)
+    assert len(compared) >= 4 and max(compared) >= 3
+
+
+def test_an_episode_does_not_depend_on_the_episodes_before_it_on_the_house(tmp_path, variant_models):
+    """What the house's episodes share (detections, crops, codes, scores: ``HouseData.memo``) is
+    a function of its keys: each pair gives the same episode on a fresh house as after every
+    other pair on the same one."""
+    import torch
+
+    rows = ["hms", "hms_minilm", "random", "hms_box_area"]
+    columns = ["hms", "context_vector", "nearest", "random"]
+    pairs = [(r, c) for r in rows for c in columns]
+
+    def episode(data, row, column, res):
+        env = SearchEnv(data)
+        r = run_search(env, EpisodePolicies(row, column, env, res, np.random.default_rng(3)), 0.1, 1000)
+        return [(a.kind, a.node, a.score) for a in r.actions]
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        shared = build_house(tmp_path=tmp_path / "shared")
+        res = resources(shared, variant_models)
+        after_others = {p: episode(shared, *p, res) for p in pairs}
+        for p in reversed(pairs):
+            fresh = build_house(tmp_path=tmp_path / "_".join(p))
+            assert episode(fresh, *p, resources(fresh, variant_models)) == after_others[p], p
+    finally:
+        torch.set_num_threads(threads)
 
 
 def test_random_policies_are_deterministic_per_seed(house):

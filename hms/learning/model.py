@@ -59,6 +59,15 @@ def scatter_mean(values: torch.Tensor, index: torch.Tensor, size: int) -> tuple[
 
 
 @dataclass
+class PlaceContext:
+    """The place nodes after message passing down to the shelves (:meth:`HMSModel.place_context`)."""
+
+    target: torch.Tensor  # (G, D) each graph's embedded target
+    place: torch.Tensor  # (P, D) each place's vector entering the next level (shelves: their container's message)
+    final: torch.Tensor  # (P, D) rooms' and containers' final vectors; shelves' before their objects
+
+
+@dataclass
 class Scores:
     place_logits: torch.Tensor  # (P,) every place node of the batch
     obj_logits: torch.Tensor  # (O,) every object of the batch
@@ -151,27 +160,39 @@ class HMSModel(nn.Module):
     def update(self, parent: torch.Tensor, mean_message: torch.Tensor, count: torch.Tensor) -> torch.Tensor:
         return torch.where(count.unsqueeze(1) > 0, 0.5 * parent + 0.5 * mean_message, parent)
 
-    def forward(self, b: GraphBatch) -> Scores:
+    def place_context(self, b: GraphBatch) -> PlaceContext:
+        """Steps 1-2 down to the shelves: everything the objects do not change. Rooms' and
+        containers' final vectors see only the places below them, so a search that sees new
+        objects on a shelf recomputes :meth:`score` for that shelf alone."""
         target = self.target_embed(self.scaled(b.target_text))  # (G, D)
         place = self.place_embed(self.place_inputs(b))  # (P, D): starting vectors
-        obj = self.object_embed(self.object_inputs(b))  # (O, D)
         final = place  # the vectors the heads classify
         if self.config.uses_message_passing:
             P = len(place)
-            for level in (ROOM, CONTAINER, SHELF):
-                if level < SHELF:  # children are the places one level down
-                    child = torch.nonzero(b.place_level == level + 1).squeeze(1)
-                    parent_of_child, child_vec = b.place_parent[child], place[child]
-                else:  # children are the shelves' objects
-                    parent_of_child, child_vec = b.obj_shelf, obj
-                msg = self.message(place[parent_of_child], child_vec)
+            for level in (ROOM, CONTAINER):  # children are the places one level down
+                child = torch.nonzero(b.place_level == level + 1).squeeze(1)
+                parent_of_child = b.place_parent[child]
+                msg = self.message(place[parent_of_child], place[child])
                 mean_msg, count = self.aggregate(msg, parent_of_child, P)
                 at_level = (b.place_level == level).unsqueeze(1)
                 final = torch.where(at_level, self.update(place, mean_msg, count), final)
-                if level < SHELF:
-                    place = place.index_copy(0, child, msg)  # children start the next level from here
-                else:
-                    obj = msg
-        place_logits = self.place_head(final * target[b.place_graph]).squeeze(1)
-        obj_logits = self.object_head(obj * target[b.obj_graph]).squeeze(1)
+                place = place.index_copy(0, child, msg)  # children start the next level from here
+        return PlaceContext(target, place, final)
+
+    def score(self, ctx: PlaceContext, b: GraphBatch) -> Scores:
+        """The last level (shelves -> objects) and the heads, over ``b``'s objects: every
+        object of the batch, or one shelf's (the search, :class:`hms.search.policies.ModelScores`)."""
+        obj = self.object_embed(self.object_inputs(b))  # (O, D)
+        final = ctx.final
+        if self.config.uses_message_passing:
+            msg = self.message(ctx.place[b.obj_shelf], obj)
+            mean_msg, count = self.aggregate(msg, b.obj_shelf, len(ctx.place))
+            at_level = (b.place_level == SHELF).unsqueeze(1)
+            final = torch.where(at_level, self.update(ctx.place, mean_msg, count), final)
+            obj = msg
+        place_logits = self.place_head(final * ctx.target[b.place_graph]).squeeze(1)
+        obj_logits = self.object_head(obj * ctx.target[b.obj_graph]).squeeze(1)
         return Scores(place_logits, obj_logits)
+
+    def forward(self, b: GraphBatch) -> Scores:
+        return self.score(self.place_context(b), b)

@@ -108,6 +108,11 @@ class HouseData:
         self.target = self.objects[house.target]
         self.target_shelf = self.object_shelf[house.target]
         self._data: dict[str, ShelfData] = {}
+        #: what the house's episodes compute alike, by what it depends on (the shelf state,
+        #: a model's name): the detector's output per shelf state here, the models' codes and
+        #: scores (:class:`hms.search.policies.ModelScores`). Pure functions of their keys, so
+        #: an episode's result is the same with or without the episodes before it.
+        self.memo: dict[tuple, object] = {}
 
     @property
     def rooms(self) -> list[str]:
@@ -129,6 +134,50 @@ class HouseData:
                                         crops, closeups)
         return self._data[key]
 
+    def detected(self, key: str, removed: frozenset) -> list[tuple[str, tuple]]:
+        """(object id, visible box) of what the detector reports on shelf ``key`` after
+        ``removed``, in its order."""
+        memo_key = ("detected", key, removed)
+        if memo_key not in self.memo:
+            view = self.shelf_data(key).view
+            boxes = ((oid, view.visible_bbox(oid, removed)) for oid in view.detected(removed))
+            self.memo[memo_key] = [(oid, bbox) for oid, bbox in boxes if bbox is not None]
+        return self.memo[memo_key]
+
+    def first_detected(self, key: str, sequence: tuple[str, ...]) -> list[tuple[str, tuple]]:
+        """What the detector reports on shelf ``key`` for the first time once ``sequence`` has
+        been removed in that order: reported now and at none of the states before (the
+        sequence's prefixes). In any episode that removes ``sequence``, these objects get their
+        first crop here."""
+        memo_key = ("first_detected", key, sequence)
+        if memo_key not in self.memo:
+            before = {oid for k in range(len(sequence)) for oid, _ in self.detected(key, frozenset(sequence[:k]))}
+            self.memo[memo_key] = [(oid, b) for oid, b in self.detected(key, frozenset(sequence)) if oid not in before]
+        return self.memo[memo_key]
+
+    def crops(self, key: str, removed: frozenset, wanted: list[tuple[str, tuple]], size: int,
+              scale: float) -> list[np.ndarray]:
+        """The detector's picture of each (object id, box) of ``wanted`` on shelf ``key`` after
+        ``removed``: its close-up (``render.crops: closeup``), its stored start crop when nothing
+        is removed (the renders stage cut it from the same composite), else the square around
+        its box in the composite of the objects still on the shelf."""
+        sd = self.shelf_data(key)
+        out: list[np.ndarray | None] = []
+        rgb = None
+        for oid, bbox in wanted:
+            if oid in sd.closeups:
+                out.append(sd.closeups[oid])
+            elif not removed and oid in sd.start_crops:
+                out.append(sd.start_crops[oid])
+            else:
+                memo_key = ("crop", key, removed, oid, size, scale)
+                if memo_key not in self.memo:
+                    if rgb is None:
+                        rgb, _, _ = sd.layers.composite([o for o in sd.layers.objects if o not in removed])
+                    self.memo[memo_key] = square_crop(rgb, bbox, size, scale)
+                out.append(self.memo[memo_key])
+        return out
+
 
 @dataclass
 class SearchEnv:
@@ -148,6 +197,12 @@ class SearchEnv:
     listeners: list = field(default_factory=list)
     _detections: dict[str, list[ObjectDetection]] = field(default_factory=dict)  # looked-at shelves, now
     _crops: dict[str, np.ndarray] = field(default_factory=dict)  # object id -> its first crop
+    _sequence: dict[str, list[str]] = field(default_factory=dict)  # shelf key -> removed ids, in order
+    #: object id -> its shelf's removal sequence when it was first detected (its first crop's)
+    first_seen: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    #: shelf key -> how many times its detections changed (scores of a shelf are recomputed
+    #: only when its own detections change)
+    shelf_version: dict[str, int] = field(default_factory=dict)
 
     # --- what the agent knows ------------------------------------------------------------------
 
@@ -222,6 +277,7 @@ class SearchEnv:
             raise InvalidAction(f"remove_object {object_id} on {self.shelf}: {why}")
         self._act("remove_object", object_id, self.object_label(object_id), score)
         self.removed.setdefault(self.shelf, set()).add(object_id)
+        self._sequence.setdefault(self.shelf, []).append(object_id)
         self._detections[self.shelf] = self._detect(self.shelf)
         self.version += 1
         self._check_found()
@@ -235,27 +291,20 @@ class SearchEnv:
     # --- the simulated detector ---------------------------------------------------------------
 
     def _detect(self, key: str) -> list[ObjectDetection]:
-        sd = self.data.shelf_data(key)
         removed = frozenset(self.removed.get(key, set()))
-        rgb = None
-        out = []
-        for oid in sd.view.detected(removed):
-            bbox = sd.view.visible_bbox(oid, removed)
-            if bbox is None:
-                continue
-            crop = self._crops.get(oid)
-            if crop is None:
-                if oid in sd.closeups:  # render.crops: closeup: the object's one image, as the authors'
-                    crop = sd.closeups[oid]
-                elif not removed and oid in sd.start_crops:
-                    crop = sd.start_crops[oid]  # the renders stage cut it from the same composite
-                else:
-                    if rgb is None:
-                        rgb, _, _ = sd.layers.composite([o for o in sd.layers.objects if o not in removed])
-                    crop = square_crop(rgb, bbox, self.crop_size, self.crop_scale)
-                self._crops[oid] = crop
-            out.append(ObjectDetection(oid, bbox, crop))
-        return out
+        found = self.data.detected(key, removed)
+        new = [(oid, bbox) for oid, bbox in found if oid not in self._crops]
+        sequence = tuple(self._sequence.get(key, ()))
+        for (oid, _), crop in zip(new, self.data.crops(key, removed, new, self.crop_size, self.crop_scale)):
+            self._crops[oid] = crop
+            self.first_seen[oid] = sequence
+        self.shelf_version[key] = self.shelf_version.get(key, 0) + 1
+        return [ObjectDetection(oid, bbox, self._crops[oid]) for oid, bbox in found]
+
+    def removal_sequence(self, key: str) -> tuple[str, ...]:
+        """The objects removed from shelf ``key`` so far, in order: with the shelf, what its
+        detections (boxes and first crops) depend on."""
+        return tuple(self._sequence.get(key, ()))
 
     def target_visibility(self) -> float:
         sd = self.data.shelf_data(self.data.target_shelf)

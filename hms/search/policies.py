@@ -38,7 +38,7 @@ they dig where the target is, and the learned ones also by when they give a shel
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -75,9 +75,18 @@ class Resources:
 
 
 class ModelScores:
-    """A trained model's scores of the observed graph of one episode, recomputed only when the
-    graph changes (``env.version``). Each detection's crop goes through the CNN once (its first
-    crop is kept, :mod:`hms.search.env`), so a step costs the message passing, not the CNN."""
+    """A trained model's scores of the observed graph of one episode, recomputed where it
+    changed (``env.shelf_version``).
+
+    The objects change only their own shelf's score and theirs: rooms' and containers' final
+    vectors see only the places below them (:meth:`HMSModel.place_context`). So the places are
+    scored once per house with no object seen, and a shelf whose detections change is scored
+    again alone (:meth:`HMSModel.score` over its detections). Each object's crop goes through
+    the CNN once, with the others first detected at the same state of its shelf (the first
+    look, or a removal sequence: :meth:`HouseData.first_detected`). Every one of these is a
+    function of the house, the model and the shelf's removal sequence, computed once per house
+    and shared by its episodes (``HouseData.memo``). The scores equal a forward pass over the
+    whole observed graph up to float rounding (the matrix products run over fewer rows)."""
 
     def __init__(self, model: HMSModel, text: TextVectors, env: SearchEnv,
                  classifier: DescriptionClassifier | None = None) -> None:
@@ -91,35 +100,92 @@ class ModelScores:
 
             self.read_category = category_reader(classifier, text)
         self._version = -1
+        self._scored: dict[str, int] = {}  # shelf key -> the shelf_version its scores are of
+        self._shelf_objects: dict[str, list[str]] = {}  # shelf key -> the objects scored on it
         self.place: dict[str, float] = {}
         self.objects: dict[str, float] = {}
-        self._codes: dict[str, torch.Tensor] = {}
+        # what the scores depend on besides the house: the model, its text vectors and classifier
+        self._owner = (id(model), id(text), id(classifier))
+        env.data.memo.setdefault(("owner", self._owner), (model, text, classifier))  # kept alive: ids stay theirs
+
+    def _memo(self, key: tuple, compute):
+        memo = self.env.data.memo
+        key = (self._owner, *key)
+        if key not in memo:
+            memo[key] = compute()
+        return memo[key]
 
     @torch.inference_mode()
     def refresh(self) -> None:
         env = self.env
         if env.version == self._version:
             return
-        target = env.house.target
-        g = featurise_house(env.house, self.text, with_crops=False, observed=env.observed(), targets=[target],
-                            target_text=self.model.config.target_text, read_category=self.read_category)
-        b = collate([g], [full_graph(g, 0, target)], crops="none")
-        if self.model.crop_encoder is not None:
-            new = [d for d in _detections(env) if d.id not in self._codes]
-            if new:
-                crops = torch.from_numpy(np.stack([d.crop for d in new]))
-                for d, code in zip(new, self.model.crop_encoder(crops=crops)):
-                    self._codes[d.id] = code
-            b.obj_codes = (torch.stack([self._codes[o] for o in g.obj_ids]) if g.obj_ids
-                           else torch.zeros((0, self.model.config.crop_dim)))
-        s = self.model(b)
-        self.place = dict(zip(g.place_keys, torch.sigmoid(s.place_logits).tolist()))
-        self.objects = dict(zip(g.obj_ids, torch.sigmoid(s.obj_logits).tolist()))
+        if not self.place:
+            self.place = dict(self._context()[3])
+        for shelf, version in env.shelf_version.items():
+            if self._scored.get(shelf) == version:
+                continue
+            self._scored[shelf] = version
+            for oid in self._shelf_objects.pop(shelf, []):
+                del self.objects[oid]
+            if env.detections(shelf):
+                shelf_score, objects = self._memo(("shelf", shelf, env.removal_sequence(shelf)),
+                                                  lambda: self._score_shelf(shelf))
+                self.objects.update(objects)
+                self._shelf_objects[shelf] = list(objects)
+            else:  # nothing seen on it (any more): it is scored as with no object
+                shelf_score = self._context()[3][shelf]
+            self.place[shelf] = shelf_score
         self._version = env.version
 
+    def _context(self):
+        """(batch of the house's places, their context, the target's vector, place scores with
+        no object seen), once per house."""
+        def compute():
+            data = self.env.data
+            target = data.house.target
+            g = featurise_house(data.house, self.text, with_crops=False, targets=[target],
+                                observed={s.id: [] for s in data.shelves.values()},
+                                target_text=self.model.config.target_text, read_category=self.read_category)
+            b = collate([g], [full_graph(g, 0, target)], crops="none")
+            if self.model.crop_encoder is not None:
+                b.obj_codes = torch.zeros((0, self.model.config.crop_dim))
+            ctx = self.model.place_context(b)
+            place = dict(zip(g.place_keys, torch.sigmoid(self.model.score(ctx, b).place_logits).tolist()))
+            return b, ctx, g.targets[target].text, place, {k: i for i, k in enumerate(g.place_keys)}
+        return self._memo(("context",), compute)
 
-def _detections(env: SearchEnv) -> list[ObjectDetection]:
-    return [d for k in env.data.shelves for d in (env.detections(k) or [])]
+    def _codes(self, shelf: str, sequence: tuple[str, ...]) -> dict[str, torch.Tensor]:
+        """The CNN codes of the objects first detected on ``shelf`` after ``sequence``, encoded
+        together, from their first crops."""
+        def compute():
+            data, env = self.env.data, self.env
+            first = data.first_detected(shelf, sequence)
+            if not first:
+                return {}
+            crops = data.crops(shelf, frozenset(sequence), first, env.crop_size, env.crop_scale)
+            codes = self.model.crop_encoder(crops=torch.from_numpy(np.stack(crops)))
+            return {oid: code for (oid, _), code in zip(first, codes)}
+        return self._memo(("codes", shelf, sequence), compute)
+
+    def _score_shelf(self, shelf: str) -> tuple[float, dict[str, float]]:
+        """The shelf's score and its detections' with what the agent sees on it now."""
+        env = self.env
+        b, ctx, target_vec, _, index = self._context()
+        dets = env.detections(shelf)
+        obj_text = self.text.stack(env.object_label(d.id) for d in dets)
+        codes = None
+        if self.model.crop_encoder is not None:
+            codes = torch.stack([self._codes(shelf, env.first_seen[d.id])[d.id] for d in dets])
+        n = len(dets)
+        sb = replace(b, obj_text=torch.from_numpy(obj_text),
+                     obj_bbox=torch.from_numpy(np.array([d.bbox for d in dets], dtype=np.float32).reshape(n, 4)),
+                     obj_target_sim=torch.from_numpy(cosine(obj_text, target_vec)),
+                     obj_shelf=torch.full((n,), index[shelf], dtype=torch.int64),
+                     obj_graph=torch.zeros(n, dtype=torch.int64), obj_codes=codes)
+        s = self.model.score(ctx, sb)
+        shelf_score = float(torch.sigmoid(s.place_logits[index[shelf]]))
+        return shelf_score, dict(zip([d.id for d in dets], torch.sigmoid(s.obj_logits).tolist()))
 
 
 def _minmax(values: np.ndarray) -> np.ndarray:
