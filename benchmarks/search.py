@@ -5,7 +5,10 @@
 
 On the profile's test houses (its dataset and trained models must exist: ``hms run`` first),
 every pair runs its episodes in this process on one thread, each house's layers loaded before
-the clock starts (as an evaluation shard keeps them for all its pairs), once without and once
+the clock starts (as an evaluation shard keeps them for all its pairs), nothing else shared
+between pairs: each pass starts with empty ``HouseData.memo`` (in a shard, a house's later pairs
+reuse the detections, codes and scores its earlier ones computed, so the stage's per-pair
+seconds are lower than these; ``benchmarks/search_cost.py`` times the stage), once without and once
 with the episode logs (recorder, MCAP and RRD written). Prints one JSON line per pair
 (episodes/s without and with logs, mean actions, ms per action, log sizes), the share of the
 whole evaluation's time that logging the profile's ``search.log_pairs`` adds, and the
@@ -108,6 +111,8 @@ def main() -> None:
                 if busy:
                     busy.start()
                     time.sleep(0.5)  # spinning before the clock starts
+                for data in houses:  # nothing computed by another pair or pass (HouseData.memo)
+                    data.memo.clear()
                 t0 = time.perf_counter()
                 actions = mcap_bytes = rrd_bytes = 0
                 for data in houses:

@@ -72,6 +72,29 @@ def test_minilm_sentence_vectors(tmp_path):
     assert tv.report()["oov_words"] == {}
 
 
+def test_a_minilm_vector_does_not_depend_on_the_texts_encoded_with_it(tmp_path):
+    """Each text is encoded alone: in a batch a short text is padded to the longest, which moved
+    its vector (by up to 1.4e-7), so adding a house to a dataset changed every text's vector."""
+    from hms.core.npz import load_npz, save_npz
+
+    texts = ["hair", "a red bottle of shampoo for dry and damaged hair", "canned_food"]
+    together = text_vectors(texts, "minilm", tmp_path / "together.npz")
+    for t in texts:
+        alone = text_vectors([t], "minilm", tmp_path / f"{t[:4]}.npz")
+        np.testing.assert_array_equal(alone[t], together[t])
+    # a cache made the old way (in batches: no "encoding") is encoded again, not read
+    cache = tmp_path / "together.npz"
+    stale = {k: v for k, v in load_npz(cache).items() if k != "encoding"}
+    stale["vectors"] = np.zeros_like(stale["vectors"])
+    save_npz(cache, stale)
+    from hms.core.shards import write_record
+
+    write_record(cache, [], "minilm", "features/together")
+    again = text_vectors(texts, "minilm", cache)
+    np.testing.assert_array_equal(again["hair"], together["hair"])
+    assert "encoding" in load_npz(cache)
+
+
 def test_every_dataset_string_has_a_vector(data, dataset_dir):
     houses = load_split(dataset_dir, "train") + load_split(dataset_dir, "test")
     for h in houses:

@@ -102,10 +102,19 @@ class MiniLMEncoder:
 
         self._model = SentenceTransformer(str(get_model_path()), device="cpu")
 
+    #: how the cache's vectors were made (``_read_cache`` encodes again a cache made otherwise)
+    encoding = "one text per batch"
+
     def encode(self, texts: list[str]) -> Encoded:
-        v = self._model.encode([phrase(t) for t in texts], batch_size=64, convert_to_numpy=True,
+        # one text per batch: in a batch, a text is padded to the longest, which moves its
+        # vector by up to 1.4e-7 (measured): its vector would depend on the texts beside it
+        v = self._model.encode([phrase(t) for t in texts], batch_size=1, convert_to_numpy=True,
                                show_progress_bar=False)
         return Encoded(np.asarray(v, dtype=np.float32).reshape(len(texts), self.dim), [[] for _ in texts])
+
+
+#: encoder -> how its cached vectors are made, where that changed (a cache without it is stale)
+ENCODINGS = {MiniLMEncoder.name: MiniLMEncoder.encoding}
 
 
 def make_encoder(name: str) -> TextEncoder:
@@ -181,6 +190,9 @@ def _read_cache(path: Path, encoder: str, strict: bool = False) -> dict[str, tup
     a = load_npz(path)
     if str(a["encoder"].reshape(-1)[0]) != encoder:  # hms.core.npz stores 0-d arrays as 1-d
         return {}
+    encoding = ENCODINGS.get(encoder)
+    if encoding is not None and ("encoding" not in a or str(a["encoding"].reshape(-1)[0]) != encoding):
+        return {}  # made another way (MiniLM in batches, before 2026-12-21): every text again
     return {str(t): (v, [w for w in str(o).split(" ") if w]) for t, v, o in zip(a["texts"], a["vectors"], a["oov"])}
 
 
@@ -188,6 +200,7 @@ def _write_cache(path: Path, encoder: str, dim: int, entries: dict[str, tuple[np
     texts = sorted(entries)
     save_npz(path, {
         "encoder": np.array(encoder),
+        **({"encoding": np.array(ENCODINGS[encoder])} if encoder in ENCODINGS else {}),
         "texts": np.array(texts, dtype=str),
         "vectors": np.stack([entries[t][0] for t in texts]).astype(np.float32) if texts else np.zeros((0, dim), np.float32),
         "oov": np.array([" ".join(entries[t][1]) for t in texts], dtype=str),
