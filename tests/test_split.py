@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 
 import numpy as np
+import pytest
 
 from hms.dataset.checks import check_split
 from hms.dataset.stage import build_split, load_dataset
@@ -120,6 +121,49 @@ def test_npz_writer_is_reproducible(tmp_path):
 
     with pytest.raises(ValueError, match="corrupt"):
         load_npz(tmp_path / "1.npz")
+
+
+def _npz_in_memory(arrays: dict) -> bytes:
+    """The archive as the writer built it before it streamed (each member whole, ``writestr``)."""
+    import io
+    import zipfile
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as z:
+        for name, arr in arrays.items():
+            member = io.BytesIO()
+            np.lib.format.write_array(member, np.ascontiguousarray(arr), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            z.writestr(info, member.getvalue(), compresslevel=3)
+    return buf.getvalue()
+
+
+def test_npz_writer_streams_the_arrays_to_the_same_bytes(tmp_path):
+    """Each array is compressed into the file as numpy writes it (16 MiB chunks), not built in
+    memory first: the same bytes as before, and far less than one more copy of the array held
+    while saving (in memory it took three)."""
+    import tracemalloc
+
+    from hms.core.npz import save_npz
+
+    rng = np.random.default_rng(0)
+    arrays = {"features": rng.normal(size=(20000, 1280)).astype(np.float16),  # 49 MiB
+              "keys": np.array([f"test_{i:05d}/o{i}" for i in range(20000)]), "encoder": np.array("glove"),
+              "empty": np.zeros((0, 384), np.float32)}
+    tracemalloc.start()
+    try:
+        save_npz(tmp_path / "a.npz", arrays)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert (tmp_path / "a.npz").read_bytes() == _npz_in_memory(arrays)
+    assert peak < 2 * arrays["features"].nbytes, peak  # streamed: 1.2x (numpy's chunks); in memory: 3x
+    with pytest.raises(OSError) as e:  # a folder in the way: the error names the file, nothing left
+        (tmp_path / "dir.npz").mkdir()
+        save_npz(tmp_path / "dir.npz", arrays)
+    assert "dir.npz" in str(e.value) and not list(tmp_path.glob(".*tmp"))
 
 
 def test_visible_height_bins_and_median():

@@ -12,7 +12,10 @@ Read top to bottom:
    children's messages``; each child's message is its starting vector at the next level. So a
    room's score sees its containers, a container's its shelves, a shelf's its objects, and an
    object's vector carries its shelf's, container's and room's context. A node without children
-   in the batch keeps its vector.
+   in the batch keeps its vector. :meth:`HMSModel.place_context` runs the rooms' and
+   containers' levels, :meth:`HMSModel.score` the shelves' (its objects) and step 3: a place's
+   final vector never depends on objects outside its own shelf, which the search uses to score
+   only the shelf whose detections changed (:class:`hms.search.policies.ModelScores`).
 3. Score: the node's vector times the target's (element-wise) -> 100 -> 100 -> 1, one head for
    places and one for objects. The forward returns logits; ``sigmoid`` gives the paper's output
    (training uses BCE on logits: the same loss, numerically safer).

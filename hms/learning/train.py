@@ -109,7 +109,9 @@ def _attach_pooled(graphs: list[GraphFeatures], config: ModelConfig, info: Datas
                 (info.fingerprint, config.backbone, config.image_size):
             have = dict(zip(a["keys"].tolist(), range(len(a["keys"]))))
             if all(k in have for k in keys):
-                feats = a["features"][[have[k] for k in keys]]  # float16, as stored
+                rows = [have[k] for k in keys]
+                # float16, as stored; in the cache's own order (the usual case) without a copy
+                feats = a["features"] if rows == list(range(len(have))) else a["features"][rows]
     t0 = time.perf_counter()
     if feats is None:
         enc = CropEncoder(config.backbone, config.image_size, frozen=True).to(device)

@@ -18,7 +18,8 @@ When a pass ends without the target, the next pass starts from the rooms again w
 thresholds; removed objects stay removed. Every pass either finds the target, lowers a threshold
 to a skipped node's score or removes an object, and there are finitely many of each, so the
 search ends; ``max_actions`` bounds it besides (a bounded episode is reported, not hidden).
-Scores are recomputed only when the observed graph changes (see :class:`hms.search.policies.ModelScores`).
+A model's scores are recomputed only where the observed graph changes: shelf by shelf, each
+shelf state once per house (see :class:`hms.search.policies.ModelScores`).
 
 Differences from the authors' ``eval_search.py``, deliberate: by default the thresholds are reset
 for each episode (theirs carried over from one test graph to the next: ``search.thresholds:
