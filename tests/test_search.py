@@ -883,6 +883,28 @@ def test_the_oracle_column_scores_the_next_removal_only_on_the_target_shelf(hous
     assert pol.object_scores(T_SHELF, dets) == [1.0, 0.0]  # c, e
 
 
+@pytest.mark.parametrize("row", ["word_vector", "sentence_similarity"])
+def test_places_with_one_label_score_alike_and_tie_in_the_house_order(tmp_path, row):
+    """The word-vector rows score each label once, as Table I's baseline does: every place with
+    a label gets the same score, so ties go to the house's order (in one matrix product over all
+    places, a row's rounding depended on its position: two places with one label could differ)."""
+    from hms.learning.baselines import text_cosine
+
+    rooms = [(f"r{i}", "kitchen", [(f"c{i}", "cabinet", [f"s{i}"])]) for i in range(40)]
+    data = build_house("t", {f"s{i}": ([("t", "pan", "pans", (4, 4, 10, 10), 3.0)] if i == 39 else [])
+                             for i in range(40)}, tmp_path, layout=rooms)
+    env = SearchEnv(data)
+    res = resources(data)
+    pol = EpisodePolicies(row, "oracle", env, res, np.random.default_rng(0))
+    tv = res.text["glove" if row == "word_vector" else "minilm"]
+    for level in ("r", "c", "s"):
+        keys = [k for k in data.keys if k.rsplit("/", 1)[-1].startswith(level)]
+        label = data.label[keys[0]]
+        assert {pol.place_score(k) for k in keys} == {text_cosine(tv[label], tv[data.target.description])}
+    r = run_search(env, pol, 0.0, 1000)
+    assert [a.node for a in r.actions if a.kind == "enter_room"] == [f"r{i}" for i in range(40)]
+
+
 def test_most_likely_scores_rooms_and_containers_by_the_priors(house):
     room_p, label_p = resources(house).most_likely()
     pol = EpisodePolicies("most_likely", "oracle", SearchEnv(house), resources(house), np.random.default_rng(0))

@@ -36,7 +36,11 @@ from hms.world.priors import Priors
 from hms.world.scene_graph import House
 
 
-def _cosine(a: np.ndarray, b: np.ndarray) -> float:
+def text_cosine(a: np.ndarray, b: np.ndarray) -> float:
+    """The cosine of two text vectors, one pair at a time: the same two vectors give the same
+    value wherever they occur (in one matrix product, a row's rounding depends on where it is:
+    on ``paper``, two places with one label got different scores in 21 of 100 houses with GloVe
+    and 44 with MiniLM, so a tie went by float noise instead of the house's order)."""
     na, nb = float(np.linalg.norm(a)), float(np.linalg.norm(b))
     return float(a @ b / (na * nb)) if na > 0 and nb > 0 else 0.0
 
@@ -127,10 +131,10 @@ def baseline_scores(name: str, graphs: list[GraphFeatures], houses: list[House],
         return h.inferred[target]
 
     def wv_place(g, h, i, t):
-        return _cosine(g.place_text[i], g.targets[t].text)
+        return text_cosine(g.place_text[i], g.targets[t].text)
 
     def wv_obj(g, h, on_shelf, i, t):
-        return _cosine(g.obj_text[i], g.targets[t].text)
+        return text_cosine(g.obj_text[i], g.targets[t].text)
 
     def nearest(g, h, on_shelf, i, t):
         y = np.array([-h.objects[g.obj_ids[j]].pose.position[1] for j in on_shelf])

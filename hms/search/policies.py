@@ -44,7 +44,7 @@ import numpy as np
 import torch
 
 from hms.core.names import OBJECT_POLICIES, OBJECT_POLICY_MODEL, THRESHOLDED_OBJECT_POLICIES
-from hms.learning.baselines import most_likely_tables
+from hms.learning.baselines import most_likely_tables, text_cosine
 from hms.learning.batch import collate, cosine
 from hms.learning.ceilings import DescriptionClassifier
 from hms.learning.features import CONTAINER, ROOM, ObjectDetection, featurise_house
@@ -210,8 +210,9 @@ class EpisodePolicies:
             self._fixed = dict(zip(d.keys, rng.uniform(size=len(d.keys)).tolist()))
         elif row in ("word_vector", "sentence_similarity"):
             tv = res.text["glove" if row == "word_vector" else "minilm"]
-            sims = cosine(tv.stack(d.label[k] for k in d.keys), tv[target.description])
-            self._fixed = dict(zip(d.keys, sims.astype(float).tolist()))
+            goal = tv[target.description]
+            sims = {label: text_cosine(tv[label], goal) for label in set(d.label.values())}  # as Table I's baseline
+            self._fixed = {k: sims[d.label[k]] for k in d.keys}
         elif row in ("most_likely", "most_likely_inferred"):
             room_p, label_p = res.most_likely()
             if row == "most_likely":
