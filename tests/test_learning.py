@@ -90,6 +90,10 @@ def test_a_minilm_vector_does_not_depend_on_the_texts_encoded_with_it(tmp_path):
     from hms.core.shards import write_record
 
     write_record(cache, [], "minilm", "features/together")
+    from hms.learning.text import cached_text_vectors
+
+    with pytest.raises(FileNotFoundError, match="made by an earlier version .*rerun the stage"):
+        cached_text_vectors(cache, "minilm")  # a reader (a search worker) is told, not given stale vectors
     again = text_vectors(texts, "minilm", cache)
     np.testing.assert_array_equal(again["hair"], together["hair"])
     assert "encoding" in load_npz(cache)

@@ -192,6 +192,9 @@ def _read_cache(path: Path, encoder: str, strict: bool = False) -> dict[str, tup
         return {}
     encoding = ENCODINGS.get(encoder)
     if encoding is not None and ("encoding" not in a or str(a["encoding"].reshape(-1)[0]) != encoding):
+        if strict:  # a reader: its stage makes it again (a plain hms run does)
+            raise FileNotFoundError(f"{path}: {encoder} text vectors made by an earlier version (not "
+                                    f"{encoding}); rerun the stage that writes it (a plain hms run regenerates it)")
         return {}  # made another way (MiniLM in batches, before 2026-12-21): every text again
     return {str(t): (v, [w for w in str(o).split(" ") if w]) for t, v, o in zip(a["texts"], a["vectors"], a["oov"])}
 
