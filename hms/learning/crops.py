@@ -29,7 +29,7 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterable
 
 import numpy as np
 
@@ -148,31 +148,35 @@ def detected_ids(shelf: Shelf) -> list[str]:
     return [o.id for o in shelf.objects if o.detected and o.bbox is not None]
 
 
-def _shelves(houses: list[House]):
+def _shelves(houses: Iterable[House]):
     return (s for h in houses for _, s in h.shelves())
 
 
-def _write_store(path: Path, houses: list[House], dataset_dir: Path, digest: str,
+def _write_store(path: Path, houses: Iterable[House], dataset_dir: Path, digest: str,
                  progress: Callable[[int, int], None] | None) -> None:
-    shelves = [s for s in _shelves(houses) if detected_ids(s)]
-    n = sum(len(detected_ids(s)) for s in shelves)
-    size = 64
-    if shelves:  # the crop side, from the first stored crop
-        first = load_start_crops(layers_path(dataset_dir, shelves[0]))
-        size = next(iter(first.values())).shape[0] if first else size
+    """Two passes over ``houses`` (a list, or :class:`hms.learning.data.SplitHouses` that reads
+    them again): the crops' count and size, then the crops; no shelf is held between them."""
+    n, first = 0, None
+    for s in _shelves(houses):
+        n += len(detected_ids(s))
+        if first is None and detected_ids(s):
+            first = load_start_crops(layers_path(dataset_dir, s))
+    size = next(iter(first.values())).shape[0] if first else 64  # the crop side, from the first stored crop
     path.parent.mkdir(parents=True, exist_ok=True)
     record_path(path).unlink(missing_ok=True)
     with atomic_path(path) as tmp:
         out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=(n, size, size, 3))
         k, last = 0, time.monotonic()
-        for i, s in enumerate(shelves):
+        for s in _shelves(houses):
+            if not detected_ids(s):
+                continue
             stored = load_start_crops(layers_path(dataset_dir, s))
             for o in detected_ids(s):
                 if o not in stored:
                     raise ValueError(f"{layers_path(dataset_dir, s)} has no crop of {o}: rerun the renders asset")
                 out[k] = stored[o]
                 k += 1
-            if progress and (time.monotonic() - last > 1.0 or i == len(shelves) - 1):
+            if progress and (time.monotonic() - last > 1.0 or k == n):
                 progress(k, n)
                 last = time.monotonic()
         out.flush()
@@ -180,7 +184,7 @@ def _write_store(path: Path, houses: list[House], dataset_dir: Path, digest: str
     write_record(path, [], digest, f"features/{path.stem}")
 
 
-def start_crops(houses: list[House], split: str, dataset_dir: Path, fingerprint: str, cache_dir: Path,
+def start_crops(houses: Iterable[House], split: str, dataset_dir: Path, fingerprint: str, cache_dir: Path,
                 progress: Callable[[int, int], None] | None = None) -> CropStore:
     """The split's crop store, open for reading, written first when it is missing, damaged or
     of another dataset (``progress(crops done, crops)`` while it is written)."""

@@ -43,6 +43,19 @@ def iter_split(dataset_dir: Path, split: str) -> Iterator[House]:
         yield House.from_dict(read_json(dataset_dir / split / row["file"]))
 
 
+class SplitHouses:
+    """The scene graphs of ``split``, read from disk one at a time on every pass over them: for
+    a reader that goes over a split a few times without holding it. A training process held
+    both of ``paper``'s splits as objects: 0.3 GB, most of which the allocator kept after they
+    were let go (measured, 2026-12-21)."""
+
+    def __init__(self, dataset_dir: Path, split: str) -> None:
+        self.dataset_dir, self.split = Path(dataset_dir), split
+
+    def __iter__(self) -> Iterator[House]:
+        return iter_split(self.dataset_dir, self.split)
+
+
 def dataset_info(dataset_dir: Path) -> DatasetInfo:
     """The profile name from ``index.json`` and a sha256 over it and every scene graph file."""
     dataset_dir = Path(dataset_dir)

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Iterable
 
 import numpy as np
 
@@ -206,7 +207,7 @@ def featurise_house(house: House, text: TextVectors, dataset_dir: Path | None = 
     return g
 
 
-def featurise_split(houses: list[House], text: TextVectors, dataset_dir: Path | None,
+def featurise_split(houses: Iterable[House], text: TextVectors, dataset_dir: Path | None,
                     with_crops: bool = True, crops=None,
                     target_text: str = "description", read_category=None) -> list[GraphFeatures]:
     """Every house of a split featurised. ``crops``: the split's crop store

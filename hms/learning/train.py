@@ -22,6 +22,7 @@ training").
 from __future__ import annotations
 
 import time
+from itertools import chain
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -39,7 +40,7 @@ from hms.learning.batch import GraphBatch, collate
 from hms.learning.checkpoint import save_checkpoint
 from hms.learning.config import ModelConfig, TrainConfig
 from hms.learning.crops import start_crops
-from hms.learning.data import DatasetInfo, dataset_info, load_split
+from hms.learning.data import DatasetInfo, SplitHouses, dataset_info
 from hms.learning.evaluate import Table1Row, evaluate_model
 from hms.learning.features import GraphFeatures, featurise_split
 from hms.learning.model import HMSModel
@@ -150,10 +151,12 @@ def prepare_data(dataset_dir: Path, config: ModelConfig, cache_dir: Path | None 
     else:
         t0 = time.perf_counter()
         info = dataset_info(dataset_dir)
-        train_h, test_h = load_split(dataset_dir, "train"), load_split(dataset_dir, "test")
+        # each pass reads the scene graphs again, one at a time: none is held (SplitHouses)
+        train_h, test_h = SplitHouses(dataset_dir, "train"), SplitHouses(dataset_dir, "test")
         seconds["load"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        text = build_text_vectors(train_h + test_h, config.text_encoder, cache_dir / f"text_{config.text_encoder}.npz")
+        text = build_text_vectors(chain(train_h, test_h), config.text_encoder,
+                                  cache_dir / f"text_{config.text_encoder}.npz")
         seconds["text"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         with_crops = config.uses_images
