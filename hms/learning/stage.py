@@ -508,12 +508,14 @@ def load_records(profile: Profile) -> list[ModelRecord]:
 def text_report(profile: Profile) -> dict:
     """Per text encoder the models use: texts encoded and out-of-vocabulary words (from the
     cached vectors of the profile's dataset; encodes what the cache lacks)."""
-    from hms.dataset.stage import load_dataset
+    from itertools import chain
+
+    from hms.learning.data import SplitHouses
     from hms.learning.text import build_text_vectors
 
-    houses = load_dataset(profile, "train") + load_dataset(profile, "test")
     out = {}
     for enc in sorted({s.text_encoder for s in profile.training.models.values()}):
+        houses = chain(SplitHouses(profile.paths.dataset, "train"), SplitHouses(profile.paths.dataset, "test"))
         r = build_text_vectors(houses, enc, profile.paths.features / f"text_{enc}.npz").report()
         out[enc] = {"texts": r["texts"], "texts_with_oov": r["texts_with_oov"], "oov_words": len(r["oov_words"]),
                     "most_common_oov": dict(list(r["oov_words"].items())[:15]),
