@@ -16,7 +16,9 @@ of step"), so the table says per stage how much memory the main process and each
 most. After the run, disk use per stage folder of ``runs/<profile>/`` (``du``-style: the bytes of
 the files). A 1 s sample can miss a peak shorter than a second; the figures are lower bounds.
 
-Prints a Markdown table and writes the raw numbers to ``--out`` (JSON).
+Prints a Markdown table and writes the raw numbers to ``--out`` (JSON), with, per stage, the
+PSS of each kind of process (main, server, workers, each worker) in the sample where the tree
+peaked: which processes make the peak.
 """
 
 from __future__ import annotations
@@ -85,13 +87,15 @@ def main() -> None:
     # per stage: the peak RSS of the main process, the peak of any one worker, the peak of the
     # whole tree (their sum at one instant) and the most workers seen at once
     peaks: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
+    breakdowns: dict[str, dict] = {}  # per stage: the PSS of each kind of process at the tree's peak
 
     def save(extra: dict) -> None:  # also while running: an interrupted run keeps what it measured
         if args.out:
             tmp = args.out.with_name(args.out.name + ".tmp")
             tmp.write_text(json.dumps({"profile": args.profile, "command": cmd, "interval_s": args.interval,
                                        "stage_start_s": {k: round(v, 1) for k, v in stage_start.items()},
-                                       "peaks_bytes": {k: dict(v) for k, v in peaks.items()}, **extra}, indent=2) + "\n")
+                                       "peaks_bytes": {k: dict(v) for k, v in peaks.items()},
+                                       "tree_peak_pss_by_kind_bytes": breakdowns, **extra}, indent=2) + "\n")
             tmp.replace(args.out)
 
     last_save = time.time()
@@ -101,6 +105,8 @@ def main() -> None:
         except psutil.Error:
             break
         total, total_pss, workers = 0, 0, 0
+        by_kind: dict[str, float] = defaultdict(float)  # PSS per kind of process in this sample
+        worker_pss: list[int] = []
         s = peaks[stage["name"]]
         for p in procs:
             try:
@@ -110,11 +116,16 @@ def main() -> None:
             kind = _kind(p, proc.pid)
             total += mem.rss
             total_pss += mem.pss
+            by_kind[kind] += mem.pss
+            if kind == "worker":
+                worker_pss.append(mem.pss)
             workers += kind == "worker"
             key = f"{kind}_peak_rss"
             s[key] = max(s[key], mem.rss)
         s["tree_peak_rss"] = max(s["tree_peak_rss"], total)
-        s["tree_peak_pss"] = max(s["tree_peak_pss"], total_pss)
+        if total_pss > s["tree_peak_pss"]:  # what the tree held at its peak, process kind by kind
+            s["tree_peak_pss"] = total_pss
+            breakdowns[stage["name"]] = {**by_kind, "each_worker": sorted(worker_pss, reverse=True)}
         s["workers_at_once"] = max(s["workers_at_once"], workers)
         if time.time() - last_save > 30:
             save({"running": True, "elapsed_s": round(time.time() - t0, 1)})

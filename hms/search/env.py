@@ -108,8 +108,8 @@ class HouseData:
         self.target = self.objects[house.target]
         self.target_shelf = self.object_shelf[house.target]
         self._data: dict[str, ShelfData] = {}
-        #: what the house's episodes compute alike, by what it depends on (the shelf state,
-        #: a model's name): the detector's output per shelf state here, the models' codes and
+        #: what the house's episodes compute alike, by what it depends on (the shelf state, a
+        #: model and its text vectors): the detector's output per shelf state here, the models' codes and
         #: scores (:class:`hms.search.policies.ModelScores`). Pure functions of their keys, so
         #: an episode's result is the same with or without the episodes before it.
         self.memo: dict[tuple, object] = {}
@@ -162,7 +162,7 @@ class HouseData:
         is removed (the renders stage cut it from the same composite), else the square around
         its box in the composite of the objects still on the shelf."""
         sd = self.shelf_data(key)
-        out: list[np.ndarray | None] = []
+        out: list[np.ndarray] = []
         rgb = None
         for oid, bbox in wanted:
             if oid in sd.closeups:

@@ -45,10 +45,10 @@ import torch
 
 from hms.core.names import OBJECT_POLICIES, OBJECT_POLICY_MODEL, THRESHOLDED_OBJECT_POLICIES
 from hms.learning.baselines import most_likely_tables, text_cosine
-from hms.learning.batch import collate, cosine
+from hms.learning.batch import GraphBatch, collate, cosine
 from hms.learning.ceilings import DescriptionClassifier
 from hms.learning.features import CONTAINER, ROOM, ObjectDetection, featurise_house
-from hms.learning.model import HMSModel
+from hms.learning.model import HMSModel, PlaceContext
 from hms.learning.sampler import full_graph
 from hms.learning.text import TextVectors
 from hms.search.env import SearchEnv
@@ -72,6 +72,17 @@ class Resources:
         if self._tables is None:
             self._tables = most_likely_tables(self.priors)
         return self._tables
+
+
+@dataclass
+class _HouseScores:
+    """What a model computes once per house (:meth:`ModelScores._context`)."""
+
+    batch: GraphBatch  # the house's places, no object
+    context: PlaceContext  # :meth:`HMSModel.place_context` of it
+    target_text: np.ndarray  # (T,) the target's text vector as the model reads it
+    place: dict[str, float]  # place key -> score with no object seen
+    index: dict[str, int]  # place key -> its row in the batch
 
 
 class ModelScores:
@@ -121,7 +132,7 @@ class ModelScores:
         if env.version == self._version:
             return
         if not self.place:
-            self.place = dict(self._context()[3])
+            self.place = dict(self._context().place)
         for shelf, version in env.shelf_version.items():
             if self._scored.get(shelf) == version:
                 continue
@@ -134,13 +145,12 @@ class ModelScores:
                 self.objects.update(objects)
                 self._shelf_objects[shelf] = list(objects)
             else:  # nothing seen on it (any more): it is scored as with no object
-                shelf_score = self._context()[3][shelf]
+                shelf_score = self._context().place[shelf]
             self.place[shelf] = shelf_score
         self._version = env.version
 
-    def _context(self):
-        """(batch of the house's places, their context, the target's vector, place scores with
-        no object seen), once per house."""
+    def _context(self) -> "_HouseScores":
+        """The house's places, their context and their scores with no object seen, once per house."""
         def compute():
             data = self.env.data
             target = data.house.target
@@ -152,7 +162,7 @@ class ModelScores:
                 b.obj_codes = torch.zeros((0, self.model.config.crop_dim))
             ctx = self.model.place_context(b)
             place = dict(zip(g.place_keys, torch.sigmoid(self.model.score(ctx, b).place_logits).tolist()))
-            return b, ctx, g.targets[target].text, place, {k: i for i, k in enumerate(g.place_keys)}
+            return _HouseScores(b, ctx, g.targets[target].text, place, {k: i for i, k in enumerate(g.place_keys)})
         return self._memo(("context",), compute)
 
     def _codes(self, shelf: str, sequence: tuple[str, ...]) -> dict[str, torch.Tensor]:
@@ -171,7 +181,8 @@ class ModelScores:
     def _score_shelf(self, shelf: str) -> tuple[float, dict[str, float]]:
         """The shelf's score and its detections' with what the agent sees on it now."""
         env = self.env
-        b, ctx, target_vec, _, index = self._context()
+        house = self._context()
+        b, index = house.batch, house.index
         dets = env.detections(shelf)
         obj_text = self.text.stack(env.object_label(d.id) for d in dets)
         codes = None
@@ -180,10 +191,10 @@ class ModelScores:
         n = len(dets)
         sb = replace(b, obj_text=torch.from_numpy(obj_text),
                      obj_bbox=torch.from_numpy(np.array([d.bbox for d in dets], dtype=np.float32).reshape(n, 4)),
-                     obj_target_sim=torch.from_numpy(cosine(obj_text, target_vec)),
+                     obj_target_sim=torch.from_numpy(cosine(obj_text, house.target_text)),
                      obj_shelf=torch.full((n,), index[shelf], dtype=torch.int64),
                      obj_graph=torch.zeros(n, dtype=torch.int64), obj_codes=codes)
-        s = self.model.score(ctx, sb)
+        s = self.model.score(house.context, sb)
         shelf_score = float(torch.sigmoid(s.place_logits[index[shelf]]))
         return shelf_score, dict(zip([d.id for d in dets], torch.sigmoid(s.obj_logits).tolist()))
 
