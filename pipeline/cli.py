@@ -424,7 +424,10 @@ def cmd_mlflow(args) -> int:
            "--port", str(args.port), "--workers", "1"]  # one user's UI: MLflow's 4 took 14.8 s to start, 1 took 8.6
     print(f"hms mlflow: MLflow UI of profile {profile.name} on http://127.0.0.1:{args.port} "
           "(Ctrl-C or SIGTERM stops it)", file=sys.stderr)
-    return _serve(cmd, child_env(profile.name), cwd=folder)
+    # no job execution: MLflow's server would start two Huey consumers (GenAI jobs this store never
+    # has), each importing MLflow, which held its stop until the grace ran out (12.0 s against 4.9 s)
+    env = dict(child_env(profile.name), MLFLOW_SERVER_ENABLE_JOB_EXECUTION="false")
+    return _serve(cmd, env, cwd=folder)
 
 
 def cmd_episodes(args) -> int:

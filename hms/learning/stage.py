@@ -203,9 +203,6 @@ def train_profile_models(profile: Profile, progress: TrainProgress | None = None
     resolve_device(tc.device)  # a missing GPU stops here, before any work
     info = dataset_info(data_dir)
     profile.paths.models.mkdir(parents=True, exist_ok=True)
-    from hms.learning.tracking import ensure_experiment, mark_interrupted_runs
-
-    mark_interrupted_runs(mlflow_uri(profile), f"hms-{profile.name}")  # runs of trainings killed earlier
     damaged = {c for c in feature_caches(profile) if verify_record(c)}
     records: dict[str, ModelRecord] = {}
     train, repair = [], {}  # models to train; reused models whose feature caches are damaged
@@ -230,8 +227,11 @@ def train_profile_models(profile: Profile, progress: TrainProgress | None = None
         rewritten |= caches
     tasks = [(name, name in train) for name in profile.training.models if name in train or repair.get(name)]
     tasks.sort(key=lambda t: -_expected_cost(profile, *t))  # the longest first: both processes finish near together
-    if any(trains for _, trains in tasks):
-        ensure_experiment(mlflow_uri(profile), f"hms-{profile.name}")  # once, before the processes write to it
+    from hms.learning.tracking import prepare_store_in_worker
+
+    # the runs of trainings killed earlier marked, and the experiment made once, before the
+    # processes write to it; in a worker, so that this process never opens MLflow
+    prepare_store_in_worker(mlflow_uri(profile), f"hms-{profile.name}", any(trains for _, trains in tasks))
 
     def relay(event) -> None:
         if progress:

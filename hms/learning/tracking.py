@@ -153,6 +153,27 @@ def ensure_experiment(tracking_uri: str, experiment: str) -> str:
     return client.create_experiment(experiment, artifact_location=default_artifact_location(tracking_uri))
 
 
+def prepare_store(tracking_uri: str, experiment: str, create: bool) -> list[str]:
+    """What the training stage does to the store before its processes start:
+    :func:`mark_interrupted_runs`, then (``create``) :func:`ensure_experiment`; the ids marked.
+    Run in a worker process (:func:`prepare_store_in_worker`), so that ``hms run``'s own process
+    never imports MLflow and its store."""
+    marked = mark_interrupted_runs(tracking_uri, experiment)
+    if create:
+        ensure_experiment(tracking_uri, experiment)
+    return marked
+
+
+def prepare_store_in_worker(tracking_uri: str, experiment: str, create: bool) -> list[str]:
+    """:func:`prepare_store` in one process from the fork server, which has MLflow imported
+    already: MLflow and its SQLAlchemy store add ~180 MB to the process that opens them
+    (measured, 2026-12-21), which ``hms run``'s process would keep through the search."""
+    from hms.core.forkserver import process_pool
+
+    with process_pool(1) as pool:
+        return pool.submit(prepare_store, tracking_uri, experiment, create).result()
+
+
 class MlflowRun:
     """One MLflow run: params, buffered step metrics, final metrics, artifacts."""
 
