@@ -47,6 +47,11 @@ meshes: $(MESHES)
 quick: $(MESHES)
 	$(BIN)/hms run --profile quick
 
+# pytest-xdist workers: two per core, at most 4. Many tests wait (servers starting, Chromium
+# rendering, kill -9 tests polling, subprocesses); one worker per core left the 2-core VM's cores
+# idle 40% of the suite (docs/BENCHMARKS.md, "The test suite")
+TEST_WORKERS ?= $(shell $(PYTHON) -c 'import os; print(min(4, 2 * len(os.sched_getaffinity(0))))')
+
 # the browser tests (tests/test_browser.py) look at the UIs in Debian's headless chromium; without
 # it they skip, so a machine without apt (or without root) still runs the rest of the suite
 test: $(STAMP)
@@ -58,7 +63,7 @@ test: $(STAMP)
 	    echo "no chromium: the browser tests will skip (install it with 'sudo apt-get install chromium')"; \
 	  fi; \
 	fi
-	$(BIN)/python -m pytest -q -n auto --maxprocesses 4 --maxschedchunk 2
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --maxschedchunk 2
 
 dev: $(STAMP)
 	$(BIN)/hms dev

@@ -323,7 +323,8 @@ def fail_abandoned_runs(instance) -> list[str]:
 STOP_GRACE_S = 10.0
 
 
-def _serve(cmd: list[str], env: dict[str, str], cwd: Path | None = None, grace: float = STOP_GRACE_S) -> int:
+def _serve(cmd: list[str], env: dict[str, str], cwd: Path | None = None, grace: float = STOP_GRACE_S,
+           stop_signal: int = signal.SIGINT) -> int:
     """Run a viewer or server until it ends or this process is told to stop (SIGINT, SIGTERM).
 
     It runs in its own process group (``dagster dev``'s webserver, daemon and code server, MLflow's
@@ -345,7 +346,7 @@ def _serve(cmd: list[str], env: dict[str, str], cwd: Path | None = None, grace: 
 
     def stop(signum, frame):
         stops.append(time.monotonic())
-        group(signal.SIGINT if len(stops) == 1 else signal.SIGKILL)
+        group(stop_signal if len(stops) == 1 else signal.SIGKILL)
 
     old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}  # before the start: no orphan
     try:
@@ -353,7 +354,7 @@ def _serve(cmd: list[str], env: dict[str, str], cwd: Path | None = None, grace: 
                                       preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)))
         proc = procs[0]
         if stops:  # told to stop while it started
-            group(signal.SIGINT)
+            group(stop_signal)
         while True:
             try:
                 rc = proc.wait(timeout=0.2)
@@ -427,7 +428,9 @@ def cmd_mlflow(args) -> int:
     # no job execution: MLflow's server would start two Huey consumers (GenAI jobs this store never
     # has), each importing MLflow, which held its stop until the grace ran out (12.0 s against 4.9 s)
     env = dict(child_env(profile.name), MLFLOW_SERVER_ENABLE_JOB_EXECUTION="false")
-    return _serve(cmd, env, cwd=folder)
+    # SIGTERM, not Ctrl-C's SIGINT: uvicorn re-raises a SIGINT after its clean shutdown, and the
+    # KeyboardInterrupt printed two tracebacks at every stop
+    return _serve(cmd, env, cwd=folder, stop_signal=signal.SIGTERM)
 
 
 def cmd_episodes(args) -> int:

@@ -136,6 +136,7 @@ def test_servers_leave_home_alone_and_stop_with_hms(ci_copy, tmp_path, command):
         proc.wait()
     text = log.read_text()
     assert not BANNER.search(text), BANNER.search(text)[0] + "\n" + text[-3000:]
+    assert "Traceback" not in text, text[-3000:]  # a clean stop: MLflow's server printed two at SIGINT
     assert sorted(home.rglob("*")) == [], f"hms {command} wrote into HOME: {sorted(home.rglob('*'))[:10]}"
     private = runs / "ci" / ".home"
     assert private.is_dir()  # where the tools' own files went instead
