@@ -1,9 +1,9 @@
 # Two entry points, both set up what they need first:
 #   make quick   install into .venv (with the real-mesh sources), then run the whole pipeline on
 #                the quick profile
-#   make test    install into .venv (with test extras), then run the test suite (ci profile), one
-#                pytest-xdist worker per core (at most 4), handed at most two tests at a time so that
-#                the long ones, which go first (tests/conftest.py), spread over the workers
+#   make test    install into .venv (with test extras), then run the test suite (ci profile), two
+#                pytest-xdist workers per core (at most 4), handed at most two tests at a time so that
+#                the long ones, which go first, longest first (tests/conftest.py), spread over them
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin

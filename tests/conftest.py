@@ -175,38 +175,51 @@ def _suite_runs(before: dict, after: dict, pid: int | None = None, root: Path | 
     return out
 
 
-#: the tests that take longest (18-150 s each in the suite of 2026-12-21, 2 workers): under
-#: pytest-xdist they start first within their group, so that no worker is left with one of them at
-#: the end while the other idles. A scheduling hint only: a name missing here changes the order,
-#: never what runs.
+#: the tests that take longest, longest first (wall seconds in the suite of 2026-12-21, 4 workers
+#: on 2 cores, in brackets): under pytest-xdist each group starts with them in this order, so that
+#: no worker is handed one of them near the end while the others idle (the load scheduler keeps
+#: one test queued behind each worker's running one, and steals nothing). A scheduling hint only:
+#: a name missing here changes the order, never what runs.
 LONG_TESTS = (
-    "test_learned_files.py::test_training_gives_the_same_bytes_twice",
-    "test_learned_files.py::test_two_ci_runs_give_the_same_bytes",
-    "test_faults.py::test_kill_9_at_three_points",
-    "test_home.py::test_servers_leave_home_alone_and_stop_with_hms",
-    "test_learned_files.py::test_every_fault_is_found",
-    "test_browser.py::",
-    "test_learned_files.py::test_a_kill_between_a_checkpoint_and_its_record",
-    "test_determinism.py::test_outputs_do_not_depend_on_shard_size_or_workers",
-    "test_faults.py::test_shrinking_a_profile",
-    "test_evaluation_faults.py::test_kill_9_mid_evaluation",
-    "test_search_pipeline.py::test_carried_thresholds",
-    "test_search_pipeline.py::test_the_evaluation_does_not_depend_on_shard_size",
-    "test_instances.py::test_a_run_goes_to_its_profiles_instance",
-    "test_inputs.py::test_dev_serves_the_ui",
+    "test_determinism.py::test_outputs_do_not_depend_on_shard_size_or_workers",  # (213, the ci run's set-up included)
+    "test_browser.py::test_dagster_ui_shows_every_stage",  # (133, with the module's hms run)
+    "test_faults.py::test_kill_9_at_three_points",  # (115)
+    "test_learned_files.py::test_two_ci_runs_give_the_same_bytes",  # (96)
+    "test_browser.py::test_replay_web_viewer",  # (50)
+    "test_learned_files.py::test_training_gives_the_same_bytes_twice",  # (43)
+    "test_evaluation_faults.py::test_kill_9_mid_evaluation",  # (36)
+    "test_learned_files.py::test_every_fault_is_found",  # (32)
+    "test_training_processes.py::test_one_process_at_a_time",  # (32)
+    "test_descriptions.py::test_ci_library_descriptions_are_unique",  # (31)
+    "test_instances.py::test_a_run_goes_to_its_profiles_instance",  # (29)
+    "test_tracking.py::test_the_training_stage_marks_killed_runs",  # (29)
+    "test_faults.py::test_shrinking_a_profile",  # (28)
+    "test_inputs.py::test_dev_serves_the_ui",  # (27)
+    "test_instances.py::test_the_suites_runs_in_a_users_instance",  # (26)
+    "test_home.py::test_servers_leave_home_alone_and_stop_with_hms",  # (24-25 each)
+    "test_learned_files.py::test_a_kill_between_a_checkpoint_and_its_record",  # (23)
+    "test_learning.py::test_tiny_model_overfits_tiny_dataset",  # (20-23 each)
+    "test_browser.py::test_mlflow_lists_the_training_runs",  # (21)
+    "test_memory.py::test_a_search_worker_keeps_nothing",  # (21)
+    "test_cli.py::test_hms_run_selection_through_the_console_script",  # (20)
+    "test_search_pipeline.py::test_carried_thresholds",  # (17)
+    "test_training_faults.py::test_kill_9_mid_training",  # (17)
+    "test_checks.py::test_checks_shared_over_processes",  # (17)
+    "test_dask.py::test_layouts_and_placements_on_a_local_cluster",  # (17)
 )
 
 
-def _long(item) -> bool:
-    return any(name in item.nodeid for name in LONG_TESTS)
+def _rank(item) -> int:
+    """The test's place in LONG_TESTS (len(LONG_TESTS) for the rest)."""
+    return next((k for k, name in enumerate(LONG_TESTS) if name in item.nodeid), len(LONG_TESTS))
 
 
 def pytest_collection_modifyitems(config, items):
     """Under pytest-xdist, the tests that need the ci run go last: while the first worker
     materialises it, the others run the rest instead of waiting for it. Within each group the
-    long ones go first (the rest in their order)."""
+    long ones go first, longest first (the rest in their order)."""
     if os.environ.get("PYTEST_XDIST_WORKER"):
-        items.sort(key=lambda item: ("ci_run" in getattr(item, "fixturenames", ()), not _long(item)))
+        items.sort(key=lambda item: ("ci_run" in getattr(item, "fixturenames", ()), _rank(item)))
 
 
 def pytest_sessionstart(session):
