@@ -176,10 +176,8 @@ def _suite_runs(before: dict, after: dict, pid: int | None = None, root: Path | 
 
 
 #: the tests that take longest, longest first (wall seconds in the suite of 2026-12-21, 4 workers
-#: on 2 cores, in brackets): under pytest-xdist each group starts with them in this order, so that
-#: no worker is handed one of them near the end while the others idle (the load scheduler keeps
-#: one test queued behind each worker's running one, and steals nothing). A scheduling hint only:
-#: a name missing here changes the order, never what runs.
+#: on 2 cores, in brackets). A scheduling hint only: a name missing here changes the order, never
+#: what runs.
 LONG_TESTS = (
     "test_determinism.py::test_outputs_do_not_depend_on_shard_size_or_workers",  # (213, the ci run's set-up included)
     "test_browser.py::test_dagster_ui_shows_every_stage",  # (133, with the module's hms run)
@@ -192,7 +190,6 @@ LONG_TESTS = (
     "test_training_processes.py::test_one_process_at_a_time",  # (32)
     "test_descriptions.py::test_ci_library_descriptions_are_unique",  # (31)
     "test_instances.py::test_a_run_goes_to_its_profiles_instance",  # (29)
-    "test_tracking.py::test_the_training_stage_marks_killed_runs",  # (29)
     "test_faults.py::test_shrinking_a_profile",  # (28)
     "test_inputs.py::test_dev_serves_the_ui",  # (27)
     "test_instances.py::test_the_suites_runs_in_a_users_instance",  # (26)
@@ -214,12 +211,30 @@ def _rank(item) -> int:
     return next((k for k, name in enumerate(LONG_TESTS) if name in item.nodeid), len(LONG_TESTS))
 
 
+def _interleaved(items: list) -> list:
+    """The long tests, longest first, each followed by one of the others, then the rest: the load
+    scheduler hands a worker two tests at a time and keeps one queued behind the running one (it
+    steals nothing back), so two long tests side by side in the order wait on one worker while
+    the others idle (2026-12-21: the second ci run and the fault tests queued behind the browser's
+    Dagster UI test, 11 min against 8 min 39 s)."""
+    long = sorted((i for i in items if _rank(i) < len(LONG_TESTS)), key=_rank)
+    rest = [i for i in items if _rank(i) == len(LONG_TESTS)]
+    out = []
+    for k, item in enumerate(long):
+        out.append(item)
+        if k < len(rest):
+            out.append(rest[k])
+    return out + rest[len(long):]
+
+
 def pytest_collection_modifyitems(config, items):
     """Under pytest-xdist, the tests that need the ci run go last: while the first worker
     materialises it, the others run the rest instead of waiting for it. Within each group the
-    long ones go first, longest first (the rest in their order)."""
+    long ones go first, longest first, one to a pair (:func:`_interleaved`)."""
     if os.environ.get("PYTEST_XDIST_WORKER"):
-        items.sort(key=lambda item: ("ci_run" in getattr(item, "fixturenames", ()), _rank(item)))
+        needs = [i for i in items if "ci_run" in getattr(i, "fixturenames", ())]
+        free = [i for i in items if "ci_run" not in getattr(i, "fixturenames", ())]
+        items[:] = _interleaved(free) + _interleaved(needs)
 
 
 def pytest_sessionstart(session):

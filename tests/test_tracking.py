@@ -130,11 +130,24 @@ def test_no_experiment_keeps_its_artifacts_outside_the_store(tmp_path, monkeypat
     assert list(cwd.iterdir()) == []
 
 
+#: the training stage on a finished run (every model reused), as hms run's process calls it
+STAGE = """
+import sys
+from hms.profiles import load_profile
+from hms.learning.stage import train_profile_models
+records = train_profile_models(load_profile("ci"))
+print("all reused:", bool(records) and all(r.reused for r in records))
+print("mlflow imported:", "mlflow" in sys.modules)
+"""
+
+
 def test_the_training_stage_marks_runs_a_kill_left_running(ci_run, ci_profile, runs_dir, tmp_path, monkeypatch):
-    """train_profile_models (every model reused here) first marks the killed runs of its store."""
+    """train_profile_models (every model reused here) first marks the killed runs of its store, in
+    a worker process: ``hms run``'s own process, which goes on to the search, never imports MLflow
+    and its store (~180 MB it would keep)."""
     from mlflow.tracking import MlflowClient
 
-    from hms.learning.stage import mlflow_uri, train_profile_models
+    from hms.learning.stage import mlflow_uri
 
     runs = tmp_path / "runs"
     for part in ("dataset", "models", "mlflow", "features"):  # features: a missing cache is made again
@@ -144,45 +157,10 @@ def test_the_training_stage_marks_runs_a_kill_left_running(ci_run, ci_profile, r
     client = MlflowClient(uri)
     exp = client.get_experiment_by_name("hms-ci")
     killed = client.create_run(exp.experiment_id, run_name="killed", tags={"hms.host": socket.gethostname(), "hms.pid": "999999999"}).info.run_id
-    records = train_profile_models(ci_profile)
-    assert records and all(r.reused for r in records)
+    done = subprocess.run([sys.executable, "-c", STAGE], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "HMS_RUNS": str(runs)})
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "all reused: True" in done.stdout and "mlflow imported: False" in done.stdout, done.stdout
     assert client.get_run(killed).info.status == "FAILED"
     inside = (runs / "ci" / "mlflow").resolve()
     assert all(Path(loc.removeprefix("file://")).is_relative_to(inside) for loc in _locations(uri).values())
-
-
-#: the training stage on a finished run (every model reused), as hms run's process calls it
-STAGE = """
-import sys
-from hms.profiles import load_profile
-from hms.learning.stage import train_profile_models
-train_profile_models(load_profile("ci"))
-print("mlflow imported:", "mlflow" in sys.modules)
-"""
-
-
-def test_the_training_stage_marks_killed_runs_without_opening_mlflow_itself(ci_run, runs_dir, tmp_path):
-    """The stage marks the runs of trainings killed earlier (and makes the experiment) in a worker
-    process: ``hms run``'s own process, which goes on to the search, never imports MLflow and its
-    store (~180 MB it would keep)."""
-    from mlflow.tracking import MlflowClient
-
-    from tests.conftest import copy_tree
-
-    runs = tmp_path / "runs"
-    for part in ("dataset", "features", "models", "mlflow"):
-        copy_tree(runs_dir / "ci" / part, runs / "ci" / part)
-    uri = f"sqlite:///{runs / 'ci' / 'mlflow' / 'mlflow.db'}"
-    proc = subprocess.Popen([sys.executable, "-c", KILLED, uri], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
-    try:
-        killed = proc.stdout.readline().strip()
-        assert killed, proc.stderr.read()[-3000:] if proc.poll() is not None else "no run id"
-    finally:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=30)
-    env = {**os.environ, "HMS_RUNS": str(runs)}
-    done = subprocess.run([sys.executable, "-c", STAGE], capture_output=True, text=True, timeout=300, env=env)
-    assert done.returncode == 0, done.stderr[-3000:]
-    assert "mlflow imported: False" in done.stdout, done.stdout
-    assert MlflowClient(uri).get_run(killed).info.status == "FAILED"
