@@ -212,11 +212,9 @@ def _rank(item) -> int:
 
 
 def _interleaved(items: list) -> list:
-    """The long tests, longest first, each followed by one of the others, then the rest: the load
-    scheduler hands a worker two tests at a time and keeps one queued behind the running one (it
-    steals nothing back), so two long tests side by side in the order wait on one worker while
-    the others idle (2026-12-21: the second ci run and the fault tests queued behind the browser's
-    Dagster UI test, 11 min against 8 min 39 s)."""
+    """The long tests, longest first, each followed by one of the others, then the rest: a worker
+    holds its running test and one more (:func:`pytest_xdist_make_scheduler`), so that one queued
+    behind a long test is a short one."""
     long = sorted((i for i in items if _rank(i) < len(LONG_TESTS)), key=_rank)
     rest = [i for i in items if _rank(i) == len(LONG_TESTS)]
     out = []
@@ -225,6 +223,29 @@ def _interleaved(items: list) -> list:
         if k < len(rest):
             out.append(rest[k])
     return out + rest[len(long):]
+
+
+def pytest_xdist_make_scheduler(config, log):
+    """pytest-xdist's load scheduler, but a worker holds at most its running test and one more.
+    xdist's own fills a worker that runs short tests with up to a quarter of its share: on
+    2026-12-21 one worker took the browser's Dagster UI test (333 s) with the next long tests
+    queued behind it, and ran them one after the other until 884 s while the others had finished
+    at 473-502 s. (It steals nothing back; ``--dist worksteal`` splits the suite into contiguous
+    quarters, which would put the long ci tests on one worker.)"""
+    from xdist.scheduler import LoadScheduling
+
+    class ShortQueues(LoadScheduling):
+        def check_schedule(self, node, duration: float = 0) -> None:
+            if node.shutting_down:
+                return
+            if not self.pending:
+                node.shutdown()
+                return
+            held = len(self.node2pending[node])
+            if held < 2:
+                self._send_tests(node, 2 - held)
+
+    return ShortQueues(config, log)
 
 
 def pytest_collection_modifyitems(config, items):
