@@ -144,9 +144,19 @@ def test_a_search_worker_keeps_nothing_of_the_recordings_it_wrote(tmp_path):
         assert len(list(out.glob("ep*.rrd"))) == 40
     assert grown["here"] > 40, f"the control: written here, the recordings stay resident ({grown})"
     assert grown["apart"] < 0.2 * grown["here"], grown
-    for k in range(40):  # the same recordings: Rerun's bytes vary from write to write (ids), not their size
-        here, apart = ((tmp_path / mode / f"ep{k}.rrd").stat().st_size for mode in ("here", "apart"))
-        assert abs(here - apart) < 0.001 * here, (k, here, apart)
+    import collections
+
+    import rerun.chunk as rc
+
+    def rows(path):  # rows per entity: Rerun's bytes vary from write to write (ids, and how its
+        out = collections.Counter()  # batcher cuts chunks under load: sizes 0.55% apart), not these
+        for chunk in rc.RrdReader(str(path)).stream():
+            out[str(chunk.entity_path)] += chunk.num_rows
+        return out
+
+    for k in range(40):  # the same rows per entity in each recording
+        here, apart = (rows(tmp_path / mode / f"ep{k}.rrd") for mode in ("here", "apart"))
+        assert here and here == apart, (k, here, apart)
     print(grown)
 
 
