@@ -48,9 +48,9 @@ quick: $(MESHES)
 	$(BIN)/hms run --profile quick
 
 # pytest-xdist workers: two per core, at most 4. Many tests wait (servers starting, Chromium
-# rendering, kill -9 tests polling, subprocesses); one worker per core left the 2-core VM's cores
-# idle 40% of the suite (docs/BENCHMARKS.md, "The test suite")
-TEST_WORKERS ?= $(shell $(PYTHON) -c 'import os; print(min(4, 2 * len(os.sched_getaffinity(0))))')
+# rendering, kill -9 tests polling, subprocesses): one worker per core took 10 min 2 s here, four
+# 8 min 39 s, the cores 91% busy (docs/BENCHMARKS.md, "The test suite")
+TEST_WORKERS ?= $(shell $(PYTHON) -c 'import os; n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(); print(min(4, 2 * (n or 1)))')
 
 # the browser tests (tests/test_browser.py) look at the UIs in Debian's headless chromium; without
 # it they skip, so a machine without apt (or without root) still runs the rest of the suite

@@ -231,7 +231,8 @@ def pytest_xdist_make_scheduler(config, log):
     2026-12-21 one worker took the browser's Dagster UI test (333 s) with the next long tests
     queued behind it, and ran them one after the other until 884 s while the others had finished
     at 473-502 s. (It steals nothing back; ``--dist worksteal`` splits the suite into contiguous
-    quarters, which would put the long ci tests on one worker.)"""
+    quarters, which would put the long ci tests on one worker.) The first handout is xdist's own:
+    two tests a worker with ``make test``'s ``--maxschedchunk 2``."""
     from xdist.scheduler import LoadScheduling
 
     class ShortQueues(LoadScheduling):
