@@ -123,8 +123,9 @@ class Chromium:
         r = self.call("Page.navigate", page=True, url=url)
         assert not r.get("errorText"), f"{url}: {r['errorText']}"
 
-    def js(self, expression: str):
-        r = self.call("Runtime.evaluate", page=True, expression=expression, returnByValue=True, awaitPromise=True)
+    def js(self, expression: str, timeout: float = 60):
+        r = self.call("Runtime.evaluate", page=True, timeout=timeout, expression=expression, returnByValue=True,
+                      awaitPromise=True)
         if "exceptionDetails" in r:
             d = r["exceptionDetails"]
             raise RuntimeError(d.get("exception", {}).get("description") or d.get("text"))
@@ -459,9 +460,15 @@ def test_replay_web_viewer_loads_the_episode(ci_copy, ci_profile, browser, tmp_p
         assert browser.wait_for("!!window.__rerun_handle", timeout=90), \
             f"the viewer never started: {browser.text()[:1000]} {browser.console[:5]}"
         # the viewer's own account of what it shows: the episode's recording and the blueprint's four views
-        deadline, strings = time.monotonic() + 90, []
+        # (on a machine 3x slower than usual one evaluation took over 60 s while the viewer decoded the
+        # recording: a slow answer is waited for up to the deadline, not taken for a failure)
+        deadline, strings = time.monotonic() + 180, []
         while time.monotonic() < deadline:
-            strings = _proto_strings(base64.b64decode(browser.js(_VIEWER_STATE) or ""))
+            try:
+                state = browser.js(_VIEWER_STATE, timeout=max(1.0, deadline - time.monotonic()))
+            except TimeoutError:
+                break
+            strings = _proto_strings(base64.b64decode(state or ""))
             if any(episode in s for s in strings) and {"/graph", "/shelf", "/scores", "/actions"} <= set(strings):
                 break
             time.sleep(1)

@@ -1,6 +1,8 @@
 """Freed memory given back (hms.core.memory): after a step that read something large and let it
 go, the process's resident memory falls back; Dagster calls it after every asset."""
 
+import sys
+
 import psutil
 import pytest
 
@@ -175,6 +177,8 @@ def test_a_recording_that_cannot_be_written_apart_is_named_with_its_error(tmp_pa
         raise OSError("a writer's own error")
 
     monkeypatch.setattr(rerun_log, "write_rrd", no_errno)  # the forked child has it too
+    # a worker that ran a test importing Rerun writes in process (no child): this part is the child's
+    monkeypatch.delitem(sys.modules, "rerun", raising=False)
     with pytest.raises(RuntimeError, match=r"ep\.rrd and 0 more: OSError: a writer's own error"):
         write_rrds_apart([(tl, tmp_path / "ep.rrd")])
 

@@ -138,13 +138,14 @@ from hms.learning.stage import train_profile_models
 records = train_profile_models(load_profile("ci"))
 print("all reused:", bool(records) and all(r.reused for r in records))
 print("mlflow imported:", "mlflow" in sys.modules)
+print("torch imported:", "torch" in sys.modules)
 """
 
 
 def test_the_training_stage_marks_runs_a_kill_left_running(ci_run, ci_profile, runs_dir, tmp_path, monkeypatch):
     """train_profile_models (every model reused here) first marks the killed runs of its store, in
     a worker process: ``hms run``'s own process, which goes on to the search, never imports MLflow
-    and its store (~180 MB it would keep)."""
+    and its store (~180 MB it would keep), nor torch on the CPU (~120 MiB of its own)."""
     from mlflow.tracking import MlflowClient
 
     from hms.learning.stage import mlflow_uri
@@ -161,6 +162,7 @@ def test_the_training_stage_marks_runs_a_kill_left_running(ci_run, ci_profile, r
                           env={**os.environ, "HMS_RUNS": str(runs)})
     assert done.returncode == 0, done.stderr[-3000:]
     assert "all reused: True" in done.stdout and "mlflow imported: False" in done.stdout, done.stdout
+    assert "torch imported: False" in done.stdout, done.stdout
     assert client.get_run(killed).info.status == "FAILED"
     inside = (runs / "ci" / "mlflow").resolve()
     assert all(Path(loc.removeprefix("file://")).is_relative_to(inside) for loc in _locations(uri).values())

@@ -193,14 +193,18 @@ def train_profile_models(profile: Profile, progress: TrainProgress | None = None
     from hms.learning.config import model_config_of
     from hms.learning.data import dataset_info
     from hms.learning.processes import run_in_processes
-    from hms.learning.train import resolve_device
 
     data_dir = dataset_dir(profile)
     if not (data_dir / "index.json").exists():
         raise FileNotFoundError(f"{data_dir / 'index.json'} is missing: materialise dataset_split first "
                                 f"(hms run --profile {profile.name} --select '*dataset_split')")
     tc = _train_config(profile)
-    resolve_device(tc.device)  # a missing GPU stops here, before any work
+    if tc.device != "cpu":  # a missing GPU stops here, before any work
+        from hms.learning.train import resolve_device
+
+        resolve_device(tc.device)
+    # on the CPU this process does not import torch: the training processes do, and its import
+    # would hold ~120 MiB of this process's own memory through the training (docs/BENCHMARKS.md)
     info = dataset_info(data_dir)
     profile.paths.models.mkdir(parents=True, exist_ok=True)
     damaged = {c for c in feature_caches(profile) if verify_record(c)}
