@@ -26,13 +26,29 @@ def _result(problems: list[str], summary: dict) -> AssetCheckResult:
     )
 
 
-def _per_split(check) -> AssetCheckResult:
-    """``check(split) -> (problems, summary)`` over both splits, problems pooled, summaries by split."""
+def _per_split(check) -> tuple[list[str], dict]:
+    """``check(split) -> (problems, summary)`` over both splits: problems pooled, summaries by split."""
     problems, summary = [], {}
     for split in SPLITS:
         p, summary[split] = check(split)
         problems += p
-    return _result(problems, summary)
+    return problems, summary
+
+
+#: from this many houses (both splits) a check that reads the houses runs in a process of its own
+#: (hms.core.forkserver.in_worker), so that ``hms run``'s process, which lives through every stage,
+#: does not keep the memory they leave behind; below, in this process (the ci profile's 6 houses)
+WORKER_MIN_HOUSES = 20
+
+
+def _apart(check, profile) -> tuple[list[str], dict]:
+    """``check(profile)``: in a process of its own from :data:`WORKER_MIN_HOUSES` houses, else here."""
+    g = profile.generation
+    if g.train_graphs + g.test_graphs >= WORKER_MIN_HOUSES:
+        from hms.core.forkserver import in_worker
+
+        return in_worker(check, profile)
+    return check(profile)
 
 
 @asset_check(asset="object_library", description="Every prior category has models (real-mesh catalogue: all 26 "
@@ -60,7 +76,10 @@ def _layout_rules(profile, houses, split, library):
              "test house; no empty container or room; container presence and rooms as the priors say (binomial and "
              "chi-square tests, p >= 0.001; 95% intervals in the summary).")
 def layouts_valid(hms: HMSProfile) -> AssetCheckResult:
-    profile = hms.load()
+    return _result(*_apart(_layouts_problems, hms.load()))
+
+
+def _layouts_problems(profile) -> tuple[list[str], dict]:
     library = load_library(profile)
     return _per_split(lambda split: _layout_rules(profile, load_houses(profile, "layouts", split), split, library))
 
@@ -85,9 +104,12 @@ def _shelf_pool(profile, library):
              "than max_pile (from the hulls at the stored poses); on a sample of shelves every object still within "
              "5 mm and 5 degrees of its stored pose after 1 s of simulation; layout invariants still hold.")
 def placements_verified(hms: HMSProfile) -> AssetCheckResult:
+    return _result(*_apart(_placements_problems, hms.load()))
+
+
+def _placements_problems(profile) -> tuple[list[str], dict]:
     from hms.physics.checks import check_at_rest, check_supports
 
-    profile = hms.load()
     library = load_library(profile)
 
     def check(split):
@@ -108,9 +130,12 @@ def placements_verified(hms: HMSProfile) -> AssetCheckResult:
              "the detector's threshold by the carcass alone, has a feasible removal sequence, and its rendered depth "
              "lies within its collision hull's depth range (1.5 mm).")
 def visibility_consistent(hms: HMSProfile) -> AssetCheckResult:
+    return _result(*_apart(_visibility_problems, hms.load()))
+
+
+def _visibility_problems(profile) -> tuple[list[str], dict]:
     from hms.vision.checks import check_observations, check_renders
 
-    profile = hms.load()
     library = load_library(profile)
 
     def check(split):
@@ -127,14 +152,17 @@ def visibility_consistent(hms: HMSProfile) -> AssetCheckResult:
              "hidden at the start, can be uncovered by a feasible removal sequence and is the only object of its "
              "model and description in its house; every test graph names such a held-out target.")
 def split_rules(hms: HMSProfile) -> AssetCheckResult:
+    return _result(*_apart(_split_problems, hms.load()))
+
+
+def _split_problems(profile) -> tuple[list[str], dict]:
     from hms.dataset.checks import check_split
     from hms.dataset.stage import load_dataset
     from hms.objects.held_out import held_out_set
 
-    profile = hms.load()
     held = held_out_set(load_library(profile), profile)
     houses = {split: load_dataset(profile, split) for split in SPLITS}
-    return _result(*check_split(houses, held, profile.detector.min_visible))
+    return check_split(houses, held, profile.detector.min_visible)
 
 
 def check_files(profile, stage: str) -> tuple[list[str], dict]:

@@ -90,6 +90,37 @@ def test_check_fails_on_broken_houses(ci_run, ci_profile, monkeypatch, name, loa
     assert re.search(needle, listed), listed
 
 
+APART = ("layouts_valid", "placements_verified", "visibility_consistent", "split_rules")
+
+
+def test_the_checks_that_read_the_houses_run_apart_to_the_same_results(ci_run, ci_profile, runs_dir, monkeypatch):
+    """From ``WORKER_MIN_HOUSES`` houses (paper's 1,500; not ci's 6) the checks that read every
+    house run in a process of their own (``hms run``'s process keeps none of what they read): the
+    results of a run here; a broken loader patched in this process does not reach them, and a
+    house broken on disk fails them as it fails the check run here."""
+    from hms.houses.plan import shard_path
+    from hms.world.scene_graph import read_houses, write_houses
+
+    here = {n: _run(getattr(checks, n), ci_profile) for n in APART}
+    monkeypatch.setattr(checks, "WORKER_MIN_HOUSES", 0)
+    monkeypatch.setattr(checks, "load_houses", _broken_loader(checks.load_houses, _other_category))
+    apart = {n: _run(getattr(checks, n), ci_profile) for n in APART}
+    assert apart == here and all(passed for passed, _, _ in apart.values()), apart
+    monkeypatch.undo()
+    path = shard_path(ci_profile, "layouts", "train", 0)
+    meta, houses = read_houses(path)
+    kept = path.read_bytes()
+    _other_category(houses)
+    write_houses(path, houses, meta)
+    try:
+        found = [_run(checks.layouts_valid, ci_profile)]
+        monkeypatch.setattr(checks, "WORKER_MIN_HOUSES", 0)
+        found.append(_run(checks.layouts_valid, ci_profile))
+    finally:
+        path.write_bytes(kept)
+    assert found[0] == found[1] and not found[1][0] and re.search(r"train_00000/.*unicorns", found[1][2]), found
+
+
 def test_library_check_fails_on_a_category_without_models(ci_run, ci_profile, monkeypatch):
     real = checks.load_priors
 

@@ -9,7 +9,7 @@ import subprocess
 import sys
 import textwrap
 
-from hms.core.forkserver import process_pool
+from hms.core.forkserver import in_worker, process_pool
 
 
 def _state(_: int) -> dict:
@@ -64,3 +64,20 @@ def test_a_generation_run_starts_the_server_without_torch(tmp_path):
         assert proc.returncode == 0, proc.stderr[-2000:]
         out[learning] = proc.stdout.strip()
     assert out == {"0": "(False, True)", "1": "(True, True)"}
+
+
+def _pools_of_a_worker() -> dict:
+    with process_pool(2) as pool:
+        children = list(pool.map(_state, range(2)))
+    return {"self": _state(0), "children": children}
+
+
+def test_a_one_shot_worker_is_forked_by_the_server_and_forks_its_own_pools():
+    """``in_worker``: the task runs in a process the server forked (not in ours), and a pool it
+    starts forks that process (a second fork server would import everything again)."""
+    seen = in_worker(_pools_of_a_worker)
+    me = seen["self"]
+    assert me["pid"] != os.getpid() and me["ppid"] != os.getpid() and not me["dagster"], me
+    assert all(c["ppid"] == me["pid"] for c in seen["children"]), seen
+    with process_pool(1) as pool:  # ours still come from the server
+        assert list(pool.map(_state, range(1)))[0]["ppid"] == me["ppid"]

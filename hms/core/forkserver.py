@@ -74,9 +74,15 @@ def pid_exists(pid: int) -> bool:
     return True
 
 
+#: True in a process of :func:`in_worker`: its own pools fork it (see there)
+_FORK_HERE = False
+
+
 def worker_context(preload: tuple[str, ...] = PRELOAD):
     """The multiprocessing context of every worker pool: the fork server, importing ``preload``
-    if this call is the one that starts it."""
+    if this call is the one that starts it; in a process of :func:`in_worker`, plain fork."""
+    if _FORK_HERE:
+        return mp.get_context("fork")
     ctx = mp.get_context("forkserver")
     ctx.set_forkserver_preload(list(preload))  # read when the server starts (its first use), else ignored
     return ctx
@@ -96,3 +102,22 @@ def process_pool(max_workers: int, initializer: Callable | None = None, initargs
     return ProcessPoolExecutor(max_workers=max_workers, mp_context=worker_context(), initializer=_start_worker,
                                initargs=(dict(os.environ), initializer, initargs),
                                max_tasks_per_child=max_tasks_per_child)
+
+
+def _fork_here() -> None:
+    global _FORK_HERE
+    _FORK_HERE = True
+
+
+def in_worker(fn: Callable, *args):
+    """``fn(*args)`` in a process of its own, forked from the fork server, and its result: what
+    ``fn`` reads and lets go is the operating system's again when that process exits.
+
+    Why: a process that reads many small Python objects (a split's houses) and lets them go keeps
+    most of pymalloc's arenas they filled (an arena is returned only when every object in it is
+    freed, and the few long-lived objects made meanwhile pin them), and ``hms run``'s process lives
+    through every stage (docs/BENCHMARKS.md). Pools that ``fn`` starts fork this process instead
+    of asking the server (a child of the server has its address but not its pid, and starts a
+    second server, which imports everything again): it has no threads of its own to lose."""
+    with process_pool(1, initializer=_fork_here) as pool:
+        return pool.submit(fn, *args).result()
