@@ -41,14 +41,15 @@ def _per_split(check) -> tuple[list[str], dict]:
 WORKER_MIN_HOUSES = 20
 
 
-def _apart(check, profile) -> tuple[list[str], dict]:
-    """``check(profile)``: in a process of its own from :data:`WORKER_MIN_HOUSES` houses, else here."""
+def run_apart(fn, profile):
+    """``fn(profile)``: in a process of its own from :data:`WORKER_MIN_HOUSES` houses, else here
+    (the house checks; the dataset asset's candidate counts)."""
     g = profile.generation
     if g.train_graphs + g.test_graphs >= WORKER_MIN_HOUSES:
         from hms.core.forkserver import in_worker
 
-        return in_worker(check, profile)
-    return check(profile)
+        return in_worker(fn, profile)
+    return fn(profile)
 
 
 @asset_check(asset="object_library", description="Every prior category has models (real-mesh catalogue: all 26 "
@@ -76,7 +77,7 @@ def _layout_rules(profile, houses, split, library):
              "test house; no empty container or room; container presence and rooms as the priors say (binomial and "
              "chi-square tests, p >= 0.001; 95% intervals in the summary).")
 def layouts_valid(hms: HMSProfile) -> AssetCheckResult:
-    return _result(*_apart(_layouts_problems, hms.load()))
+    return _result(*run_apart(_layouts_problems, hms.load()))
 
 
 def _layouts_problems(profile) -> tuple[list[str], dict]:
@@ -104,7 +105,7 @@ def _shelf_pool(profile, library):
              "than max_pile (from the hulls at the stored poses); on a sample of shelves every object still within "
              "5 mm and 5 degrees of its stored pose after 1 s of simulation; layout invariants still hold.")
 def placements_verified(hms: HMSProfile) -> AssetCheckResult:
-    return _result(*_apart(_placements_problems, hms.load()))
+    return _result(*run_apart(_placements_problems, hms.load()))
 
 
 def _placements_problems(profile) -> tuple[list[str], dict]:
@@ -130,7 +131,7 @@ def _placements_problems(profile) -> tuple[list[str], dict]:
              "the detector's threshold by the carcass alone, has a feasible removal sequence, and its rendered depth "
              "lies within its collision hull's depth range (1.5 mm).")
 def visibility_consistent(hms: HMSProfile) -> AssetCheckResult:
-    return _result(*_apart(_visibility_problems, hms.load()))
+    return _result(*run_apart(_visibility_problems, hms.load()))
 
 
 def _visibility_problems(profile) -> tuple[list[str], dict]:
@@ -152,7 +153,7 @@ def _visibility_problems(profile) -> tuple[list[str], dict]:
              "hidden at the start, can be uncovered by a feasible removal sequence and is the only object of its "
              "model and description in its house; every test graph names such a held-out target.")
 def split_rules(hms: HMSProfile) -> AssetCheckResult:
-    return _result(*_apart(_split_problems, hms.load()))
+    return _result(*run_apart(_split_problems, hms.load()))
 
 
 def _split_problems(profile) -> tuple[list[str], dict]:

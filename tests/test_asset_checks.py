@@ -102,10 +102,13 @@ def test_the_checks_that_read_the_houses_run_apart_to_the_same_results(ci_run, c
     from hms.world.scene_graph import read_houses, write_houses
 
     here = {n: _run(getattr(checks, n), ci_profile) for n in APART}
+    counts = hms.dataset.stage.candidate_counts(ci_profile)  # the dataset asset's metadata, read apart too
     monkeypatch.setattr(checks, "WORKER_MIN_HOUSES", 0)
     monkeypatch.setattr(checks, "load_houses", _broken_loader(checks.load_houses, _other_category))
+    monkeypatch.setattr(hms.dataset.stage, "load_dataset", lambda profile, split: [])
     apart = {n: _run(getattr(checks, n), ci_profile) for n in APART}
     assert apart == here and all(passed for passed, _, _ in apart.values()), apart
+    assert checks.run_apart(hms.dataset.stage.candidate_counts, ci_profile) == counts and len(counts) == 4, counts
     monkeypatch.undo()
     path = shard_path(ci_profile, "layouts", "train", 0)
     meta, houses = read_houses(path)

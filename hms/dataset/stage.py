@@ -85,3 +85,10 @@ def load_dataset(profile: Profile, split: str) -> list[House]:
                             "dataset shard")
         out += [read_record(profile.paths.stage("dataset", split) / f, House.from_dict, "house") for f in files]
     return out
+
+
+def candidate_counts(profile: Profile) -> list[int]:
+    """How many candidate targets each training graph has, in index order (the asset's metadata;
+    run apart from ``hms run``'s process on a large profile: reading the houses leaves memory
+    behind, ``pipeline.checks.run_apart``)."""
+    return [len(h.candidate_targets or []) for h in load_dataset(profile, "train")]

@@ -4,9 +4,10 @@ import base64
 
 from dagster import AssetExecutionContext, MaterializeResult, MetadataValue, asset
 
-from hms.dataset.stage import build_split, load_dataset
+from hms.dataset.stage import build_split, candidate_counts
 from hms.vision.stage import build_renders
 from pipeline.assets import stage_metadata
+from pipeline.checks import run_apart
 from pipeline.progress import log_progress
 from pipeline.resources import HMSProfile
 
@@ -84,12 +85,11 @@ def dataset_split(context: AssetExecutionContext, hms: HMSProfile) -> Materializ
     profile = hms.load()
     result = build_split(profile, progress=log_progress(context, "dataset_split"))
     s = result.stats
-    train = load_dataset(profile, "train")
-    cands = [len(h.candidate_targets or []) for h in train]
+    cands = run_apart(candidate_counts, profile)  # the training graphs', read apart on a large profile
     meta = stage_metadata(profile, "dataset", result)
     meta.update({
-        "train_graphs": len(train),
-        "test_graphs": int(s.get("houses", 0)) - len(train),
+        "train_graphs": len(cands),
+        "test_graphs": int(s.get("houses", 0)) - len(cands),
         "train_candidate_targets_per_graph": MetadataValue.json(
             {"min": min(cands, default=0), "mean": round(sum(cands) / max(1, len(cands)), 2), "max": max(cands, default=0)}
         ),
