@@ -279,3 +279,42 @@ def test_box_area_is_refused_when_not_a_bool_and_stored_only_when_on():
         ModelConfig(box_area="yes").validate()
     assert "box_area" not in ModelConfig().to_dict()
     assert ModelConfig(box_area=True).validate().to_dict()["box_area"] is True
+
+
+def test_crops_are_normalised_in_place_to_the_floats_of_the_plain_formula():
+    """``normalise_crops`` works in place on its float copy of the batch (no two more float32
+    copies of it): the same floats, bit for bit, as ``(x / 255 - mean) / std`` written out, in
+    channels-last memory, and the caller's uint8 crops untouched."""
+    from hms.learning.backbones import IMAGENET_MEAN, IMAGENET_STD, normalise_crops
+
+    crops = torch.from_numpy(np.random.default_rng(0).integers(0, 256, (37, 64, 64, 3), dtype=np.uint8))
+    before = crops.clone()
+    x = crops.permute(0, 3, 1, 2).float() / 255.0
+    plain = (x - torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)) / torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
+    got = normalise_crops(crops)
+    assert got.dtype == torch.float32 and got.shape == (37, 3, 64, 64)
+    assert got.is_contiguous(memory_format=torch.channels_last)
+    assert torch.equal(got, plain)
+    assert torch.equal(crops, before)
+
+
+def test_model_scores_give_the_freed_heap_back_after_every_batch(monkeypatch):
+    """Table I's scoring trims the heap after each batch: on ``paper`` a training process grew
+    from ~0.7 to ~1.2 GB in the evaluation alone, each batch's freed buffers kept and fragmented
+    (docs/BENCHMARKS.md). The scores are those of an untrimmed run."""
+    import hms.learning.evaluate as evaluate
+    from hms.learning.sampler import Sampler
+
+    torch.manual_seed(0)
+    rng = np.random.default_rng(3)
+    graphs = [random_graph(rng, f"g{i}") for i in range(7)]
+    model = HMSModel(ModelConfig(image_size=32)).eval()
+    samples = Sampler(graphs, "test", 0).evaluation(1)
+    monkeypatch.setattr(evaluate, "trim_heap", lambda: True)
+    untrimmed = evaluate.model_scores(model, graphs, samples, graphs_per_batch=2)
+    calls = []
+    monkeypatch.setattr(evaluate, "trim_heap", lambda: calls.append(1) or True)
+    trimmed = evaluate.model_scores(model, graphs, samples, graphs_per_batch=2)
+    assert len(calls) == -(-len(samples) // 2) > 1  # once per batch
+    assert all(np.array_equal(a.places, b.places) and np.array_equal(a.objects, b.objects)
+               for a, b in zip(trimmed, untrimmed, strict=True))

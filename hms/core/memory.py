@@ -32,6 +32,16 @@ def _malloc_trim():
         return None
 
 
+def trim_heap() -> bool:
+    """Give the allocator's free pages back to the kernel, without a garbage collection (cheap
+    enough for every batch of a loop); True where the allocator could be asked (glibc)."""
+    trim = _malloc_trim()
+    if trim is None:
+        return False
+    trim(0)
+    return True
+
+
 def release_memory() -> bool:
     """Collect garbage and give the allocator's free pages back to the kernel; True where the
     allocator could be asked (glibc)."""

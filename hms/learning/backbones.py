@@ -138,7 +138,9 @@ def normalise_crops(crops: torch.Tensor) -> torch.Tensor:
     x = crops.permute(0, 3, 1, 2).float().div_(255.0)
     mean = torch.tensor(IMAGENET_MEAN, device=x.device).view(1, 3, 1, 1)
     std = torch.tensor(IMAGENET_STD, device=x.device).view(1, 3, 1, 1)
-    return ((x - mean) / std).contiguous(memory_format=torch.channels_last)
+    # in place: the same floats as ``(x - mean) / std`` without its two float32 copies of the
+    # batch (78 MB each for an evaluation batch of ``paper``'s 20 graphs)
+    return x.sub_(mean).div_(std).contiguous(memory_format=torch.channels_last)
 
 
 class CropEncoder(nn.Module):

@@ -17,6 +17,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
+from hms.core.memory import trim_heap
 from hms.learning.batch import collate
 from hms.learning.features import GraphFeatures
 from hms.learning.model import HMSModel
@@ -84,6 +85,8 @@ def model_scores(model: HMSModel, graphs: list[GraphFeatures], samples: list[Gra
             out.append(SampleScores(p[pi : pi + len(smp.places)], o[oi : oi + len(smp.objects)]))
             pi += len(smp.places)
             oi += len(smp.objects)
+        del b, s
+        trim_heap()  # the batch's freed buffers given back: kept, they fragment the heap (docs/BENCHMARKS.md)
     model.train(was)
     return out
 
