@@ -35,6 +35,46 @@ def test_freed_heap_goes_back_to_the_os():
     assert len(keep) == 2000
 
 
+_KEPT: list = []  # what the shard below keeps alive between the heap it frees
+
+
+def _heap_shard(shard):
+    """A shard that fills ~200 MB of the C heap in 2 kB pieces and frees all but one in fifty
+    (what parsing a mesh or a house leaves), or (the second) reads the resident set it starts in."""
+    from hms.core.io import atomic_write_text
+
+    atomic_write_text(shard.output, "{}")
+    if shard.index == 0:
+        held = [bytes(2000) + bytes([i % 256]) for i in range(100_000)]
+        _KEPT[:] = held[::50]
+        del held
+        import gc
+
+        gc.collect()
+    return {"rss_mb": _rss_mb()}
+
+
+def test_a_shard_worker_gives_back_what_each_shard_let_go(tmp_path):
+    """A pool's worker runs many shards (mesh categories, houses); the heap one shard freed is
+    given back before the next starts, instead of staying resident under every later shard's peak."""
+    from hms.core.shards import Shard, run_shards
+
+    if not release_memory():
+        pytest.skip("not glibc: there is no allocator to ask")
+    base = _rss_mb()
+    shards = [Shard("physics", "train", i, tmp_path / f"shard-{i:05d}.json") for i in range(2)]
+    run_shards(shards, _heap_shard, workers=1)  # in this process, the shards in order
+    import json
+
+    from hms.core.shards import stats_path
+
+    first, second = (json.loads(stats_path(s.output).read_text())["rss_mb"] for s in shards)
+    assert len(_KEPT) == 2000
+    assert first - base > 50, "the control: the freed heap is still resident when the shard returns"
+    assert second - base < 0.3 * (first - base), (base, first, second)
+    _KEPT.clear()
+
+
 def test_every_step_of_hms_runs_job_is_followed_by_a_trim(monkeypatch):
     """``hms run`` runs every step in its one process: the job's hooks give memory back after
     each step, a failed one too (the cli attaches them: read back from its job below)."""

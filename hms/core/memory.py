@@ -11,8 +11,11 @@ Why: a long-lived process (``hms run``'s main process, a search worker) that rea
 large and let it go keeps that memory resident until it exits. On ``paper`` the scene graphs of
 both splits read as Python objects and let go left ~440 MB of freed memory behind in one
 process (docs/BENCHMARKS.md); the main process lives through every stage, so what one stage
-leaves, the next ones carry. Trimming after such a step costs milliseconds. Elsewhere than on
-glibc (macOS, musl) it does nothing.
+leaves, the next ones carry. Trimming after such a step costs milliseconds. The same holds
+inside a step: a pool's worker runs many shards (:func:`hms.core.shards.run_shards` trims after
+each), and a loop whose batches free buffers of other sizes each time grows a heap it cannot
+reuse (Table I's scoring: 0.5 GB more in one training process, docs/BENCHMARKS.md). Elsewhere
+than on glibc (macOS, musl) it does nothing.
 """
 
 from __future__ import annotations
@@ -33,8 +36,9 @@ def _malloc_trim():
 
 
 def trim_heap() -> bool:
-    """Give the allocator's free pages back to the kernel, without a garbage collection (cheap
-    enough for every batch of a loop); True where the allocator could be asked (glibc)."""
+    """Give the allocator's free pages back to the kernel, without a garbage collection (for a
+    loop's every batch: the pages given back are faulted in again by the next one, a cost in
+    time to weigh against the memory); True where the allocator could be asked (glibc)."""
     trim = _malloc_trim()
     if trim is None:
         return False

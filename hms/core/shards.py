@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
 import hms
+from hms.core.memory import release_memory
 
 if TYPE_CHECKING:
     from hms.core.config import Profile
@@ -331,6 +332,9 @@ def _run_one(worker: Callable[[Shard], dict], shard: Shard) -> dict:
         stats = worker(shard)
     finally:
         _KEEPABLE.clear()
+        # what the shard read and let go, given back before the worker's next shard (a pool's
+        # worker runs many): kept, it adds to every later shard's peak (docs/BENCHMARKS.md)
+        release_memory()
     _write_record(shard, stats.pop(FILES, ()))
     _save_stats(shard.output, stats)
     return stats
