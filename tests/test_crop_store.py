@@ -154,3 +154,39 @@ def test_rows_read_the_same_without_preadv(tmp_path, monkeypatch):
     np.save(path, crops)
     monkeypatch.delattr(os, "preadv", raising=False)
     np.testing.assert_array_equal(np.asarray(CropStore(path)[3:9]), crops[3:9])
+
+
+def _rss_file_kb() -> int:
+    """The file-backed part of this process's resident set (a mapped file's pages)."""
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("RssFile:"))
+
+
+def test_a_store_is_written_with_np_saves_bytes_and_none_of_it_resident(dataset_dir, tmp_path):
+    """The store is written, not mapped: while it is written (read at its last progress call,
+    every crop in the file) the writer's resident set holds none of its pages, and the file has
+    the bytes ``np.save`` writes for the split's crops concatenated (those of the mapped writer
+    before). The control maps a file of the same size and writes it: its pages are resident."""
+    from hms.learning.crops import _shelves, detected_ids
+    from hms.learning.data import layers_path, load_start_crops
+
+    houses = load_split(dataset_dir, "train")
+    crops = [load_start_crops(layers_path(dataset_dir, s))[o] for s in _shelves(houses) for o in detected_ids(s)]
+    whole = np.stack(crops)
+    expected = tmp_path / "expected.npy"
+    np.save(expected, whole)
+    seen = []
+    base = _rss_file_kb()
+    store = start_crops(houses, "train", dataset_dir, dataset_info(dataset_dir).fingerprint, tmp_path / "features",
+                        lambda done, total: seen.append((done, total, _rss_file_kb())))
+    assert seen[-1][0] == seen[-1][1] == len(whole)
+    size_kb = whole.nbytes // 1024
+    grew = seen[-1][2] - base
+    mapped = np.lib.format.open_memmap(tmp_path / "control.npy", mode="w+", dtype=np.uint8, shape=whole.shape)
+    before = _rss_file_kb()
+    mapped[:] = whole
+    grew_mapped = _rss_file_kb() - before
+    del mapped
+    assert grew_mapped > 0.8 * size_kb, "the control: a mapped file's written pages are resident"
+    assert grew < 0.2 * size_kb, f"writing the store kept {grew} of its {size_kb} kB resident"
+    assert store.path.read_bytes() == expected.read_bytes()

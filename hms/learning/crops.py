@@ -164,23 +164,30 @@ def _write_store(path: Path, houses: Iterable[House], dataset_dir: Path, digest:
     size = next(iter(first.values())).shape[0] if first else 64  # the crop side, from the first stored crop
     path.parent.mkdir(parents=True, exist_ok=True)
     record_path(path).unlink(missing_ok=True)
-    with atomic_path(path) as tmp:
-        out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=(n, size, size, 3))
+    # written, not mapped: a mapped store's dirty pages counted in the writing process's resident
+    # set until it was closed (0.9 GB on paper's training split: docs/BENCHMARKS.md); written,
+    # they are the kernel's page cache. The bytes are those np.save writes for the whole array.
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.lib.format.write_array_header_1_0(f, {"descr": np.lib.format.dtype_to_descr(np.dtype(np.uint8)),
+                                                 "fortran_order": False, "shape": (n, size, size, 3)})
         k, last = 0, time.monotonic()
         for s in _shelves(houses):
             if not detected_ids(s):
                 continue
-            stored = load_start_crops(layers_path(dataset_dir, s))
+            layers = layers_path(dataset_dir, s)
+            stored = load_start_crops(layers)
             for o in detected_ids(s):
                 if o not in stored:
-                    raise ValueError(f"{layers_path(dataset_dir, s)} has no crop of {o}: rerun the renders asset")
-                out[k] = stored[o]
+                    raise ValueError(f"{layers} has no crop of {o}: rerun the renders asset")
+                crop = np.ascontiguousarray(stored[o], dtype=np.uint8)
+                if crop.shape != (size, size, 3):
+                    raise ValueError(f"{layers}: the crop of {o} is {crop.shape}, not {(size, size, 3)} as the "
+                                     "split's first: rerun the renders asset")
+                f.write(memoryview(crop).cast("B"))
                 k += 1
             if progress and (time.monotonic() - last > 1.0 or k == n):
                 progress(k, n)
                 last = time.monotonic()
-        out.flush()
-        del out
     write_record(path, [], digest, f"features/{path.stem}")
 
 
