@@ -164,9 +164,9 @@ def _write_store(path: Path, houses: Iterable[House], dataset_dir: Path, digest:
     size = next(iter(first.values())).shape[0] if first else 64  # the crop side, from the first stored crop
     path.parent.mkdir(parents=True, exist_ok=True)
     record_path(path).unlink(missing_ok=True)
-    # written, not mapped: a mapped store's dirty pages counted in the writing process's resident
-    # set until it was closed (0.9 GB on paper's training split: docs/BENCHMARKS.md); written,
-    # they are the kernel's page cache. The bytes are those np.save writes for the whole array.
+    # written, not mapped: a mapped store's written pages counted in the writing process's
+    # resident set until it was closed (1,015 of its 1,171 MB on paper: docs/BENCHMARKS.md);
+    # written, they are the kernel's page cache. The bytes are those np.save writes for the whole array.
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
         np.lib.format.write_array_header_1_0(f, {"descr": np.lib.format.dtype_to_descr(np.dtype(np.uint8)),
                                                  "fortran_order": False, "shape": (n, size, size, 3)})
