@@ -188,6 +188,8 @@ def _write_store(path: Path, houses: Iterable[House], dataset_dir: Path, digest:
             if progress and (time.monotonic() - last > 1.0 or k == n):
                 progress(k, n)
                 last = time.monotonic()
+        if k != n:  # the houses changed between the two passes: no store shorter than its header
+            raise ValueError(f"{path}: {k} crops read where the split counted {n}; rerun trained_models")
     write_record(path, [], digest, f"features/{path.stem}")
 
 
