@@ -6,11 +6,11 @@ On a profile whose dataset is made (``hms run --select '*dataset_split'`` first;
 caches are read where they exist, written where not), does in this one process what a training
 process of ``trained_models`` does for ``NAME``: prepare its data (the featurised graphs, its
 crop stores, a frozen backbone's feature pass), train ``N`` steps with the profile's batches,
-learning rate and seed, then Table I on the test split as the profile's schedule scores it. A thread samples ``/proc/self/status`` every 50 ms and keeps each
-phase's peak (RSS, and its anonymous and file-backed parts); the resident set at a few steps
+learning rate and seed, then Table I on the test split as the profile's schedule scores it. A
+thread samples ``/proc/self/status`` every 50 ms and keeps each phase's peak (RSS, and its anonymous and file-backed parts); the resident set at a few steps
 and at the end is printed too, with the loop's and the evaluation's seconds. The checkpoint
-goes to a temporary folder; nothing under ``runs/`` is written but the feature caches that a
-real training would write.
+goes to a temporary folder under ``runs/<profile>/``, removed at the end; nothing else is
+written but the feature caches that a real training would write.
 
 ``--untrimmed``: the control, Table I's batches without the heap trim after each
 (``hms.learning.evaluate.trim_heap`` replaced by a no-op).
@@ -93,7 +93,9 @@ def main() -> None:
             peaks.phase = "evaluate"
             seconds["train_loop"] = time.perf_counter() - t_train
 
-    with torch_threads(tc.threads), tempfile.TemporaryDirectory() as tmp:
+    scratch = profile.paths.features.parent  # runs/<profile>/: nothing written outside runs/
+    scratch.mkdir(parents=True, exist_ok=True)
+    with torch_threads(tc.threads), tempfile.TemporaryDirectory(prefix=".training_memory-", dir=scratch) as tmp:
         peaks.phase = "prepare"
         t0 = time.perf_counter()
         data = prepare_data(dataset_dir(profile), config, profile.paths.features, tc.device)

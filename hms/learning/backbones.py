@@ -139,7 +139,7 @@ def normalise_crops(crops: torch.Tensor) -> torch.Tensor:
     mean = torch.tensor(IMAGENET_MEAN, device=x.device).view(1, 3, 1, 1)
     std = torch.tensor(IMAGENET_STD, device=x.device).view(1, 3, 1, 1)
     # in place: the same floats as ``(x - mean) / std`` without its two float32 copies of the
-    # batch (78 MB each for an evaluation batch of ``paper``'s 20 graphs)
+    # batch (~78 MB each for an evaluation batch of ``paper``'s 20 graphs: computed from its mean crops per graph)
     return x.sub_(mean).div_(std).contiguous(memory_format=torch.channels_last)
 
 

@@ -86,7 +86,7 @@ def model_scores(model: HMSModel, graphs: list[GraphFeatures], samples: list[Gra
             pi += len(smp.places)
             oi += len(smp.objects)
         del b, s
-        trim_heap()  # the batch's freed buffers given back: kept, they fragment the heap (docs/BENCHMARKS.md)
+        trim_heap()  # the batch's freed buffers given back: kept, the heap grew 0.5 GB (docs/BENCHMARKS.md)
     model.train(was)
     return out
 
