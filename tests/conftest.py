@@ -194,7 +194,6 @@ LONG_TESTS = (
     "test_inputs.py::test_dev_serves_the_ui",  # (27)
     "test_instances.py::test_the_suites_runs_in_a_users_instance",  # (26)
     "test_home.py::test_servers_leave_home_alone_and_stop_with_hms",  # (24-25 each)
-    "test_learned_files.py::test_a_kill_between_a_checkpoint_and_its_record",  # (23)
     "test_learning.py::test_tiny_model_overfits_tiny_dataset",  # (20-23 each)
     "test_browser.py::test_mlflow_lists_the_training_runs",  # (21)
     "test_memory.py::test_a_search_worker_keeps_nothing",  # (21)

@@ -38,11 +38,10 @@ def _library_descriptions(variants: int, seed: int) -> list[tuple[str, str]]:
             for i, d in enumerate(procedural_descriptions(c, variants, seed))]
 
 
-def test_ci_library_descriptions_are_unique(ci_profile):
-    """The library the ci profile builds (procedural, 6 per category), built the way it builds it."""
-    from hms.objects.stage import build_library
-
-    lib = build_library(ci_profile)
+def test_ci_library_descriptions_are_unique(ci_library, ci_profile):
+    """The library the ci profile builds (procedural, 6 per category): the session's ci run's,
+    which its object_library asset built."""
+    lib = ci_library
     assert len(lib) == 6 * len(load_categories())
     assert duplicate_descriptions(lib.models) == {}
     assert sorted((m.id, m.description) for m in lib.models) == sorted(_library_descriptions(6, ci_profile.seed))

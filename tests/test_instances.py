@@ -7,11 +7,12 @@ import os
 import subprocess
 import sys
 
-from tests.conftest import _suite_runs, _user_instances
+from tests.conftest import _suite_runs, _user_instances, copy_tree
 
 
-def test_a_run_goes_to_its_profiles_instance_and_nowhere_else(tmp_path):
+def test_a_run_goes_to_its_profiles_instance_and_nowhere_else(ci_run, runs_dir, tmp_path):
     runs = tmp_path / "runs"
+    copy_tree(runs_dir / "ci" / "objects", runs / "ci" / "objects")  # the session's library: reused, not built again
     before = _user_instances()
     env = {k: v for k, v in os.environ.items() if k not in ("HMS_DAGSTER_HOME", "DAGSTER_HOME")}
     env["HMS_RUNS"] = str(runs)
@@ -20,6 +21,7 @@ def test_a_run_goes_to_its_profiles_instance_and_nowhere_else(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "run", "--profile", "ci", "--select", "object_library",
                            "--no-progress"], capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "materialised object_library" in proc.stderr
     home = runs / "ci" / "dagster"
     assert (home / "dagster.yaml").exists() and (home / "storage" / "history" / "runs.db").exists(), sorted(home.rglob("*"))
     assert str(home) in (home / "dagster.yaml").read_text()

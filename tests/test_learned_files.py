@@ -194,11 +194,14 @@ def _plain_rerun(root: Path) -> subprocess.CompletedProcess:
 
 
 def test_every_fault_is_found_by_a_check_and_a_reader_and_a_plain_rerun_repairs_it(faulty_run, runs_dir, capsys):
-    """Eleven faults at once, one per file kind: each is named by its asset's files_intact check and
+    """Twelve faults at once, one per file kind: each is named by its asset's files_intact check and
     refused by the reader that loads it; one plain ``hms run`` then ends with the untouched run's
-    bytes, training again only the damaged models and keeping the intact recordings."""
+    bytes, training again only the damaged models and keeping the intact recordings.
+
+    One of them is what a kill -9 after a checkpoint but before its record leaves (the record is
+    written last): a checkpoint beside no record; that model is trained again, to the same bytes."""
     from hms.contents import differences, run_contents
-    from hms.core.shards import CorruptFileError
+    from hms.core.shards import CorruptFileError, record_path
     from hms.episodes.index import read_index
     from hms.learning.stage import load_records
     from hms.learning.text import cached_text_vectors
@@ -228,6 +231,11 @@ def test_every_fault_is_found_by_a_check_and_a_reader_and_a_plain_rerun_repairs_
     }
     for path, (how, _) in faults.items():
         how(path)
+    # the kill between a checkpoint and its record: no record, no stats, the checkpoint there
+    killed = root / "models" / "hms_no_message_passing.json"
+    record_path(killed).unlink()
+    (root / "models" / "hms_no_message_passing.stats.json").unlink()
+    faults[record_path(killed)] = (None, "trained_models")
     found = _checks(root)
     for path, (_, asset) in faults.items():
         assert any(str(path) in p for p in found[asset]), (path, found[asset])
@@ -239,6 +247,10 @@ def test_every_fault_is_found_by_a_check_and_a_reader_and_a_plain_rerun_repairs_
         update={"models": {"hms_context_vector": profile.training.models["hms_context_vector"]}})})
     with pytest.raises(CorruptFileError, match=r"models/hms_context_vector\.json is corrupt"):
         load_records(only)  # the edited Table I value is never read
+    only_killed = profile.model_copy(update={"training": profile.training.model_copy(
+        update={"models": {"hms_no_message_passing": profile.training.models["hms_no_message_passing"]}})})
+    with pytest.raises(CorruptFileError, match=r"hms_no_message_passing\.files\.json is missing"):
+        load_records(only_killed)
     with pytest.raises(CorruptFileError, match=r"models/hms\.(json|pt)"):
         search_shards(profile)
     with pytest.raises(CorruptFileError, match="text_glove"):
@@ -267,29 +279,10 @@ def test_every_fault_is_found_by_a_check_and_a_reader_and_a_plain_rerun_repairs_
     old = {p.stem.removesuffix(".stats"): json.loads(p.read_text())
            for p in (runs_dir / "ci" / "models").glob("*.stats.json")}
     retrained = sorted(n for n in stats if stats[n]["run_id"] != old[n]["run_id"])
-    assert retrained == ["hms", "hms_context_vector", "hms_no_object_image"], retrained
+    assert retrained == ["hms", "hms_context_vector", "hms_no_message_passing", "hms_no_object_image"], retrained
+    assert (root / "models" / "hms_no_message_passing.stats.json").exists()
     rewritten = [p for p in rrds if p.stat().st_mtime_ns != mtimes[p]]
     assert rewritten == [flipped_rrd], rewritten
-
-
-def test_a_kill_between_a_checkpoint_and_its_record_trains_again_to_the_same_bytes(faulty_run, runs_dir):
-    """What a kill -9 after the checkpoint but before its record leaves: a new checkpoint beside no
-    record (the record is written last). The model is trained again, to the same bytes."""
-    from hms.contents import differences, run_contents
-    from hms.core.shards import CorruptFileError, record_path
-    from hms.learning.stage import load_records
-    from hms.profiles import load_profile
-
-    root = faulty_run
-    record_path(root / "models" / "hms.json").unlink()
-    (root / "models" / "hms.stats.json").unlink()
-    with pytest.raises(CorruptFileError, match=r"hms\.files\.json is missing"):
-        load_records(load_profile("ci"))
-    proc = _plain_rerun(root)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    a, b = run_contents(runs_dir / "ci"), run_contents(root)
-    assert not differences(a, b), differences(a, b)[:20]
-    assert (root / "models" / "hms.stats.json").exists()
 
 
 def test_a_deleted_feature_cache_is_named_and_made_again_though_no_model_trains(faulty_run, runs_dir):

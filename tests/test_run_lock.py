@@ -36,10 +36,12 @@ def test_a_second_run_of_a_profile_is_refused_naming_the_first(tmp_path, monkeyp
         held.close()
 
 
-def test_wait_runs_after_the_first_ends(tmp_path, monkeypatch, capsys):
+def test_wait_runs_after_the_first_ends(ci_run, runs_dir, tmp_path, monkeypatch, capsys):
     from pipeline.cli import main
+    from tests.conftest import copy_tree
 
     runs = tmp_path / "runs"
+    copy_tree(runs_dir / "ci" / "objects", runs / "ci" / "objects")  # the session's library: reused, not built again
     monkeypatch.setenv("HMS_RUNS", str(runs))
     monkeypatch.delenv("HMS_DAGSTER_HOME", raising=False)
     held = _hold(runs)
@@ -54,5 +56,5 @@ def test_wait_runs_after_the_first_ends(tmp_path, monkeypatch, capsys):
     assert main(["run", "--profile", "ci", "--select", "object_library", "--no-progress", "--wait"]) == 0
     err = capsys.readouterr().err
     assert "waiting for the running hms run of profile ci (pid 424242)" in err
-    assert released and (runs / "ci" / "objects" / "library.json").exists()
+    assert released and "materialised object_library" in err  # it ran, once the first had ended
     assert (runs / "ci" / ".hms-run.lock").read_text().strip() == str(os.getpid())

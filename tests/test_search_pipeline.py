@@ -245,7 +245,7 @@ def test_carried_thresholds_start_each_episode_where_the_pairs_last_one_ended(ci
         copy_tree(profile_dir("ci") / part, runs / "ci" / part)
     monkeypatch.setenv("HMS_RUNS", str(runs))
     profile = load_profile(profile_file(name="ci", edit=lambda d: d.setdefault("search", {}).update(
-        thresholds="carried")))
+        thresholds="carried", log_pairs=[])))
     plan = plan_pairs(profile)
     assert len(search_shards(profile)) == len(plan.pairs)
     run_evaluation(profile)
