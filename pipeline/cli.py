@@ -207,6 +207,9 @@ def cmd_run(args) -> int:
     # MLflow only when a stage that trains or searches is selected
     learning = {"trained_models", "search_episodes"}
     start(learning=selection is None or any(k.to_user_string() in learning for k in keys))
+    from hms.core.memory import freeze_long_lived
+
+    freeze_long_lived()  # the imports and definitions: the hooks' collection after each step skips them
     result = run_defs.resolve_job_def(job_name).execute_in_process(
         instance=instance,
         run_config={"loggers": {"console": {"config": {"log_level": log_level}}}},

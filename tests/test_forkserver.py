@@ -4,6 +4,7 @@ starts (not as it was when the server started)."""
 
 from __future__ import annotations
 
+import gc
 import os
 import subprocess
 import sys
@@ -16,7 +17,7 @@ def _state(_: int) -> dict:
     return {"pid": os.getpid(), "ppid": os.getppid(), "setting": os.environ.get("HMS_FORKSERVER_TEST"),
             "torch": "torch" in sys.modules, "pybullet": "pybullet" in sys.modules,
             "dagster": "dagster" in sys.modules, "marker": "tests._parent_only_marker" in sys.modules,
-            "cwd": os.getcwd()}
+            "cwd": os.getcwd(), "frozen": gc.get_freeze_count(), "collected": len(gc.get_objects())}
 
 
 def test_workers_have_the_preload_the_parents_environment_of_now_and_none_of_its_state(tmp_path, monkeypatch):
@@ -38,6 +39,8 @@ def test_workers_have_the_preload_the_parents_environment_of_now_and_none_of_its
         assert s["pybullet"]  # imported before the task asked for it (torch too, unless a generation-only
         # run started this process's server: test_a_generation_run_starts_the_server_without_torch)
         assert not s["dagster"] and not s["marker"], s
+        # what the worker started with is frozen: its collections walk only what it made since
+        assert s["frozen"] > 2 * s["collected"], (s["frozen"], s["collected"])
     assert [s["setting"] for s in first] == ["first", "first"] and second["setting"] == "second"
     assert second["cwd"] == str(tmp_path)
     assert len({s["ppid"] for s in (*first, second)}) == 1  # one server for both pools
@@ -51,7 +54,7 @@ def test_a_generation_run_starts_the_server_without_torch(tmp_path):
         from hms.core.forkserver import process_pool, start
 
         def seen(_):
-            return "torch" in sys.modules, "pybullet" in sys.modules
+            return "torch" in sys.modules, "pybullet" in sys.modules, "mlflow.store.tracking.sqlalchemy_store" in sys.modules
 
         if __name__ == "__main__":
             start(learning=sys.argv[1] == "1")
@@ -63,7 +66,7 @@ def test_a_generation_run_starts_the_server_without_torch(tmp_path):
         proc = subprocess.run([sys.executable, str(probe), learning], capture_output=True, text=True, timeout=120)
         assert proc.returncode == 0, proc.stderr[-2000:]
         out[learning] = proc.stdout.strip()
-    assert out == {"0": "(False, True)", "1": "(True, True)"}
+    assert out == {"0": "(False, True, False)", "1": "(True, True, True)"}  # MLflow's store too: each training process opens it
 
 
 def _pools_of_a_worker() -> dict:

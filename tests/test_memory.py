@@ -125,6 +125,27 @@ def test_hms_run_attaches_the_hooks(monkeypatch, runs_dir):
     assert RUN_HOOKS <= seen["hooks"]
 
 
+def test_hms_run_freezes_its_imports_before_the_job(monkeypatch, runs_dir):
+    """``hms run``'s process freezes what it imported before executing its job: the hooks' collection
+    after every step then skips it (hms.core.memory, *frozen*)."""
+    import pipeline.cli as cli
+    from dagster import Definitions
+
+    import hms.core.memory as memory
+
+    calls = []
+    monkeypatch.setattr(memory, "freeze_long_lived", lambda: calls.append("freeze"))
+
+    def spy(self, name):
+        calls.append("job")
+        raise SystemExit(0)  # stop before anything runs
+
+    monkeypatch.setattr(Definitions, "resolve_job_def", spy)
+    with pytest.raises(SystemExit):
+        cli.main(["run", "--profile", "ci", "--select", "object_library"])
+    assert calls == ["freeze", "job"]
+
+
 #: 40 synthetic episodes of 60 steps (a 20 kB image each), written as Rerun recordings in this
 #: process (``here``) or in a forked child (``apart``); prints the resident memory's growth in MB
 RECORDINGS_SCRIPT = """

@@ -41,6 +41,7 @@ LEARNING_PRELOAD = (
     "torch",
     "torch._dynamo",  # imported by the optimizer's first construction: 1.8 s
     "mlflow",
+    "mlflow.store.tracking.sqlalchemy_store",  # each training process opens the store: 1.3 s of imports
     "hms.learning.train",
     "hms.learning.tracking",
     "hms.search.evaluate",
@@ -89,6 +90,9 @@ def worker_context(preload: tuple[str, ...] = PRELOAD):
 
 
 def _start_worker(env: dict[str, str], initializer: Callable | None, initargs: tuple) -> None:
+    from hms.core.memory import freeze_long_lived
+
+    freeze_long_lived()  # the server's preload, never garbage: no collection walks it again
     os.environ.clear()
     os.environ.update(env)
     if initializer is not None:

@@ -16,6 +16,14 @@ inside a step: a pool's worker runs many shards (:func:`hms.core.shards.run_shar
 each), and a loop whose batches free buffers of other sizes each time grows a heap it cannot
 reuse (Table I's scoring: 0.5 GB more in one training process, docs/BENCHMARKS.md). Elsewhere
 than on glibc (macOS, musl) it does nothing.
+
+- *frozen*: objects :func:`gc.freeze` moved out of the cyclic collector's sight. A process made to
+  run shards holds, from its start, what the fork server imported for it (torch, MLflow, Dagster,
+  pybullet: ~450,000 objects) and never lets it go; a full collection walked them all, 0.25 s
+  each here, and :func:`release_memory` collects after every shard: 18.6 s of the ci run's
+  140 s of CPU (py-spy, 2026-12-21). Frozen at the worker's start (:func:`freeze_long_lived`), a
+  collection walks what the worker made since: 0.015-0.02 s. Reference counting still frees a
+  frozen object; only a cycle among frozen objects is never collected.
 """
 
 from __future__ import annotations
@@ -55,3 +63,11 @@ def release_memory() -> bool:
         return False
     trim(0)
     return True
+
+
+def freeze_long_lived() -> None:
+    """Freeze every object alive now (:func:`gc.freeze`): what a process imported before its
+    work, which lives as long as it does, is no longer walked by each garbage collection (see
+    *frozen* above). Called where a worker starts and before ``hms run`` executes its job."""
+    gc.freeze()
+
