@@ -20,19 +20,28 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--label", default="", help="a word to tell the readings apart (before, after)")
-    args = ap.parse_args()
+def reference_readings() -> dict:
+    """{"time", "training_reference_ms", "search_reference_ms"}: the two references read now
+    (torch's thread count put back after)."""
     import torch
 
     import search
     import training
 
+    threads = torch.get_num_threads()
     torch.set_num_threads(2)  # as benchmarks/training.py reads its reference
-    print(json.dumps({"label": args.label, "time": time.strftime("%Y-%m-%d %H:%M:%S"),
-                      "training_reference_ms": round(training.reference(), 1),
-                      "search_reference_ms": round(search.reference(), 2)}), flush=True)
+    try:
+        return {"time": time.strftime("%Y-%m-%d %H:%M:%S"), "training_reference_ms": round(training.reference(), 1),
+                "search_reference_ms": round(search.reference(), 2)}
+    finally:
+        torch.set_num_threads(threads)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--label", default="", help="a word to tell the readings apart (before, after)")
+    args = ap.parse_args()
+    print(json.dumps({"label": args.label, **reference_readings()}), flush=True)
 
 
 if __name__ == "__main__":
