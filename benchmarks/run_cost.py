@@ -52,7 +52,27 @@ def run(tree: Path, profile: str, runs: Path) -> tuple[float, float]:
     return wall, cpu
 
 
+def compare(sides: dict[str, Path], profile: str, rounds: int, work: Path) -> tuple[list, dict]:
+    """Rounds of one run per side, alternating: ([(round, side, wall s, busy CPU s)], {side: round
+    0's outputs as hms.contents reads them})."""
+    from hms.contents import run_contents
+
+    rows: list[tuple[int, str, float, float]] = []
+    outputs: dict[str, dict] = {}
+    for r in range(rounds):
+        for k, tree in sides.items():
+            runs = work / k / f"round{r}"
+            wall, cpu = run(tree, profile, runs)
+            rows.append((r, k, wall, cpu))
+            print(f"round {r} {k}: {wall:.1f} s wall, {cpu:.1f} CPU s", file=sys.stderr)
+            if r == 0:
+                outputs[k] = run_contents(runs / profile)
+            subprocess.run(["rm", "-rf", str(runs)])
+    return rows, outputs
+
+
 def main() -> None:
+    from commits import this_code, worktree_of
     from references import reference_readings
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -63,32 +83,15 @@ def main() -> None:
     if not Path("/proc/stat").exists():
         sys.exit("run_cost.py: needs Linux's /proc/stat to count the machine's busy CPU seconds")
 
-    from hms.contents import differences, run_contents
+    from hms.contents import differences
 
     before = reference_readings()
     work = Path(tempfile.mkdtemp(prefix="hms_run_cost_"))
-    old_tree = work / "old"
-    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(old_tree), args.ref], check=True,
-                   capture_output=True)
     try:
-        sides = {"old": old_tree, "new": ROOT}
-        rows: list[tuple[int, str, float, float]] = []
-        outputs: dict[str, dict] = {}
-        for r in range(args.rounds):
-            for k, tree in sides.items():
-                runs = work / k / f"round{r}"
-                wall, cpu = run(tree, args.profile, runs)
-                rows.append((r, k, wall, cpu))
-                print(f"round {r} {k}: {wall:.1f} s wall, {cpu:.1f} CPU s", file=sys.stderr)
-                if r == 0:
-                    outputs[k] = run_contents(runs / args.profile)
-                subprocess.run(["rm", "-rf", str(runs)])
+        with worktree_of(args.ref, work / "old") as old_tree:
+            rows, outputs = compare({"old": old_tree, "new": ROOT}, args.profile, args.rounds, work)
         after = reference_readings()
-        rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
-                             text=True).stdout.strip()
-        dirty = bool(subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
-                                    capture_output=True, text=True).stdout.strip())
-        print(f"\n`hms run --profile {args.profile}` from nothing, new = {rev}{' + uncommitted changes' if dirty else ''}, "
+        print(f"\n`hms run --profile {args.profile}` from nothing, new = {this_code()}, "
               f"old = {args.ref}; {args.rounds} round(s), {os.cpu_count()} cores\n")
         print("| round | side | wall s | busy CPU s |\n| ---: | --- | ---: | ---: |")
         for r, k, wall, cpu in rows:
@@ -106,7 +109,6 @@ def main() -> None:
               + ("the same bytes" if not diff else f"{len(diff)} differ: {', '.join(diff[:10])}"))
         print(f"\nreferences before: {json.dumps(before)}; after: {json.dumps(after)}")
     finally:
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old_tree)], capture_output=True)
         subprocess.run(["rm", "-rf", str(work)])
 
 

@@ -85,8 +85,8 @@ def differ(a: list, b: list) -> bool:
 
 
 def main() -> None:
-    import search as search_bench
-    import training
+    from commits import this_code, worktree_of
+    from references import reference_readings
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--ref", required=True, help="the earlier commit to compare with")
@@ -97,39 +97,22 @@ def main() -> None:
     if not (source / "models").is_dir() or not (source / "dataset").is_dir():
         sys.exit(f"{source}: no finished run (dataset and models); run hms run --profile {args.profile} first")
 
-    def refs() -> dict:  # as benchmarks/references.py reads them
-        import torch
-
-        threads = torch.get_num_threads()
-        torch.set_num_threads(2)
-        try:
-            return {"training_reference_ms": round(training.reference(), 1),
-                    "search_reference_ms": round(search_bench.reference(), 2)}
-        finally:
-            torch.set_num_threads(threads)
-
-    before = refs()
+    before = reference_readings()
     work = Path(tempfile.mkdtemp(prefix="hms_search_cost_"))
-    old_tree = work / "old"
-    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(old_tree), args.ref], check=True,
-                   capture_output=True)
     try:
-        sides = {"old": old_tree, "new": ROOT}
-        results: dict[str, list] = {k: [] for k in sides}
-        eps = {}
-        for r in range(args.rounds):
-            for k, tree in sides.items():
-                wall, search = run(tree, args.profile, source, work / k / f"round{r}")
-                results[k].append((wall, shard_seconds(search)))
-                eps[k] = episodes(search)
-                print(f"round {r} {k}: {wall:.1f} s", file=sys.stderr)
-                subprocess.run(["rm", "-rf", str(work / k / f"round{r}")])
-        after = refs()
-        rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
-                             text=True).stdout.strip()
-        dirty = bool(subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
-                                    capture_output=True, text=True).stdout.strip())
-        print(f"\n{args.profile}, new = {rev}{' + uncommitted changes' if dirty else ''}, old = {args.ref}; "
+        with worktree_of(args.ref, work / "old") as old_tree:
+            sides = {"old": old_tree, "new": ROOT}
+            results: dict[str, list] = {k: [] for k in sides}
+            eps = {}
+            for r in range(args.rounds):
+                for k, tree in sides.items():
+                    wall, search = run(tree, args.profile, source, work / k / f"round{r}")
+                    results[k].append((wall, shard_seconds(search)))
+                    eps[k] = episodes(search)
+                    print(f"round {r} {k}: {wall:.1f} s", file=sys.stderr)
+                    subprocess.run(["rm", "-rf", str(work / k / f"round{r}")])
+        after = reference_readings()
+        print(f"\n{args.profile}, new = {this_code()}, old = {args.ref}; "
               f"{args.rounds} round(s), the profile's workers, {os.cpu_count()} cores\n")
         print("| | old s | new s | new / old |\n| --- | ---: | ---: | ---: |")
 
@@ -149,7 +132,6 @@ def main() -> None:
               f"{len(acts)} of them in their actions{': ' + ', '.join(' '.join(k) for k in acts[:5]) if acts else ''}")
         print(f"\nreferences before: {json.dumps(before)}; after: {json.dumps(after)}")
     finally:
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old_tree)], capture_output=True)
         subprocess.run(["rm", "-rf", str(work)])
 
 
