@@ -4,7 +4,9 @@ line that names what "this code" is."""
 
 from __future__ import annotations
 
+import argparse
 import subprocess
+import sys
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -13,9 +15,14 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @contextmanager
 def worktree_of(ref: str, where: Path):
-    """``ref`` checked out (detached) at ``where`` for the ``with`` block, removed after."""
-    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(where), ref], check=True,
-                   capture_output=True)
+    """``ref`` checked out (detached) at ``where`` for the ``with`` block, removed after; a ref git
+    does not know ends the benchmark with exit 2 and git's message."""
+    p = subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(where), ref], capture_output=True,
+                       text=True)
+    if p.returncode != 0:
+        why = (p.stderr.strip().splitlines() or ["git worktree add failed"])[-1]
+        print(f"--ref {ref}: no such commit here ({why}); name a commit of this repository", file=sys.stderr)
+        raise SystemExit(2)
     try:
         yield where
     finally:
@@ -29,3 +36,12 @@ def this_code() -> str:
     dirty = bool(subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
                                 capture_output=True, text=True).stdout.strip())
     return rev + (" + uncommitted changes" if dirty else "")
+
+
+def comparison_arguments(doc: str, profile: str, rounds: int) -> argparse.Namespace:
+    """The command line such a benchmark takes: ``--ref`` (required), ``--profile``, ``--rounds``."""
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--ref", required=True, help="the earlier commit to compare with")
+    ap.add_argument("--profile", default=profile)
+    ap.add_argument("--rounds", type=int, default=rounds, help="runs per side, the sides alternating")
+    return ap.parse_args()

@@ -17,7 +17,6 @@ the reference workloads before and after (``benchmarks/references.py``).
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
@@ -72,14 +71,10 @@ def compare(sides: dict[str, Path], profile: str, rounds: int, work: Path) -> tu
 
 
 def main() -> None:
-    from commits import this_code, worktree_of
+    from commits import comparison_arguments, this_code, worktree_of
     from references import reference_readings
 
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--ref", required=True, help="the earlier commit to compare with")
-    ap.add_argument("--profile", default="ci")
-    ap.add_argument("--rounds", type=int, default=2)
-    args = ap.parse_args()
+    args = comparison_arguments(__doc__, profile="ci", rounds=2)
     if not Path("/proc/stat").exists():
         sys.exit("run_cost.py: needs Linux's /proc/stat to count the machine's busy CPU seconds")
 

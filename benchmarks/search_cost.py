@@ -19,7 +19,6 @@ then how many episodes differ between the sides (actions, or an action's score b
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
@@ -85,14 +84,10 @@ def differ(a: list, b: list) -> bool:
 
 
 def main() -> None:
-    from commits import this_code, worktree_of
+    from commits import comparison_arguments, this_code, worktree_of
     from references import reference_readings
 
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--ref", required=True, help="the earlier commit to compare with")
-    ap.add_argument("--profile", default="quick")
-    ap.add_argument("--rounds", type=int, default=1)
-    args = ap.parse_args()
+    args = comparison_arguments(__doc__, profile="quick", rounds=1)
     source = Path(os.environ.get("HMS_RUNS", ROOT / "runs")) / args.profile
     if not (source / "models").is_dir() or not (source / "dataset").is_dir():
         sys.exit(f"{source}: no finished run (dataset and models); run hms run --profile {args.profile} first")
