@@ -18,9 +18,9 @@ reuse (Table I's scoring: 0.5 GB more in one training process, docs/BENCHMARKS.m
 than on glibc (macOS, musl) it does nothing.
 
 - *frozen*: objects :func:`gc.freeze` moved out of the cyclic collector's sight. A process made to
-  run shards holds, from its start, what the fork server imported for it (torch, MLflow, Dagster,
-  pybullet: ~450,000 objects) and never lets it go; a full collection walked them all, 0.25 s
-  each here, and :func:`release_memory` collects after every shard: 18.6 s of the ci run's
+  run shards holds, from its start, what the fork server imported for it (torch, MLflow, pybullet,
+  the library: ~450,000 objects) and never lets it go; a full collection walked them all, 0.25 s
+  each here, and :func:`release_memory` collects after every shard: 18.7 s of the ci run's
   140 s of CPU (py-spy, 2026-12-21). Frozen at the worker's start (:func:`freeze_long_lived`), a
   collection walks what the worker made since: 0.015-0.02 s. Reference counting still frees a
   frozen object; only a cycle among frozen objects is never collected.
