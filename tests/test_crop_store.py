@@ -190,3 +190,40 @@ def test_a_store_is_written_with_np_saves_bytes_and_none_of_it_resident(dataset_
     assert grew_mapped > 0.8 * size_kb, "the control: a mapped file's written pages are resident"
     assert grew < 0.2 * size_kb, f"writing the store kept {grew} of its {size_kb} kB resident"
     assert store.path.read_bytes() == expected.read_bytes()
+
+
+class _FewerTheSecondTime:
+    """Houses read twice, as SplitHouses reads its files again: the second pass lacks the last
+    house (its file changed between the writer's two passes)."""
+
+    def __init__(self, houses) -> None:
+        self.houses, self.passes = houses, 0
+
+    def __iter__(self):
+        self.passes += 1
+        return iter(self.houses if self.passes == 1 else self.houses[:-1])
+
+
+def test_a_store_whose_houses_change_between_the_passes_is_refused(dataset_dir, tmp_path):
+    houses = _FewerTheSecondTime(load_split(dataset_dir, "train"))
+    with pytest.raises(ValueError, match=r"crops_train\.npy: \d+ crops read where the split counted \d+"):
+        start_crops(houses, "train", dataset_dir, dataset_info(dataset_dir).fingerprint, tmp_path / "features")
+    assert houses.passes == 2 and os.listdir(tmp_path / "features") == [".crops_train.npy.lock"]  # nothing half-written
+
+
+def test_a_crop_of_another_size_is_refused_naming_its_shelf_file(dataset_dir, tmp_path, monkeypatch):
+    import hms.learning.crops as crops_module
+
+    real, calls = crops_module.load_start_crops, []
+
+    def smaller_from_the_second_shelf(path):
+        calls.append(path)
+        stored = real(path)
+        # the first pass reads the first shelf's crops (their size); the second from its second shelf on
+        return stored if len(calls) <= 2 else {o: c[:32, :32] for o, c in stored.items()}
+
+    monkeypatch.setattr(crops_module, "load_start_crops", smaller_from_the_second_shelf)
+    with pytest.raises(ValueError, match=r"renders/train/\S+\.npz: the crop of \S+ is \(32, 32, 3\), not \(64, 64, 3\)"):
+        start_crops(load_split(dataset_dir, "train"), "train", dataset_dir, dataset_info(dataset_dir).fingerprint,
+                    tmp_path / "features")
+    assert os.listdir(tmp_path / "features") == [".crops_train.npy.lock"]  # nothing half-written
