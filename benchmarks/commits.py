@@ -7,10 +7,18 @@ from __future__ import annotations
 import argparse
 import subprocess
 import sys
+import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def scratch_dir(prefix: str) -> Path:
+    """A new temporary folder under the repository's ``runs/`` (nothing is written outside it), for
+    the earlier commit's worktree and the runs of both sides; the caller removes it."""
+    (ROOT / "runs").mkdir(exist_ok=True)
+    return Path(tempfile.mkdtemp(prefix=prefix, dir=ROOT / "runs"))
 
 
 @contextmanager

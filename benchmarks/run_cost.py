@@ -4,7 +4,7 @@ back.
     python benchmarks/run_cost.py --ref d0286fe [--profile ci] [--rounds 2]
 
 Each side runs ``hms run --profile P --no-progress`` with its own code (``PYTHONPATH``: a ``git
-worktree`` of ``--ref`` under /tmp, and this working tree as it is) in an empty temporary
+worktree`` of ``--ref`` under ``runs/``, and this working tree as it is) in an empty temporary
 ``HMS_RUNS`` with its own Dagster instance. Rounds alternate old, new, old, new... so that the
 machine's drift affects both sides alike.
 
@@ -21,7 +21,6 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -71,7 +70,7 @@ def compare(sides: dict[str, Path], profile: str, rounds: int, work: Path) -> tu
 
 
 def main() -> None:
-    from commits import comparison_arguments, this_code, worktree_of
+    from commits import comparison_arguments, scratch_dir, this_code, worktree_of
     from references import reference_readings
 
     args = comparison_arguments(__doc__, profile="ci", rounds=2)
@@ -81,7 +80,7 @@ def main() -> None:
     from hms.contents import differences
 
     before = reference_readings()
-    work = Path(tempfile.mkdtemp(prefix="hms_run_cost_"))
+    work = scratch_dir(".hms_run_cost_")
     try:
         with worktree_of(args.ref, work / "old") as old_tree:
             rows, outputs = compare({"old": old_tree, "new": ROOT}, args.profile, args.rounds, work)

@@ -5,7 +5,7 @@ same finished run.
 
 ``runs/<profile>`` must hold a finished run (its dataset, text caches and trained models). Each
 side runs ``hms run --profile P --select search_episodes`` with its own code (``PYTHONPATH``: a
-``git worktree`` of ``--ref`` under /tmp, and this working tree as it is), in a temporary
+``git worktree`` of ``--ref`` under ``runs/``, and this working tree as it is), in a temporary
 ``HMS_RUNS`` whose generation and model folders are hard links to ``runs/<profile>``'s (nothing
 there is written: the stage writes ``search/`` only, and its text caches by a rename) and its own
 Dagster instance. Rounds alternate old, new, old, new... so that the machine's drift affects both.
@@ -23,7 +23,6 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
 import time
 from collections import Counter
 from pathlib import Path
@@ -84,7 +83,7 @@ def differ(a: list, b: list) -> bool:
 
 
 def main() -> None:
-    from commits import comparison_arguments, this_code, worktree_of
+    from commits import comparison_arguments, scratch_dir, this_code, worktree_of
     from references import reference_readings
 
     args = comparison_arguments(__doc__, profile="quick", rounds=1)
@@ -93,7 +92,7 @@ def main() -> None:
         sys.exit(f"{source}: no finished run (dataset and models); run hms run --profile {args.profile} first")
 
     before = reference_readings()
-    work = Path(tempfile.mkdtemp(prefix="hms_search_cost_"))
+    work = scratch_dir(".hms_search_cost_")
     try:
         with worktree_of(args.ref, work / "old") as old_tree:
             sides = {"old": old_tree, "new": ROOT}

@@ -7,8 +7,9 @@ caches are read where they exist, written where not), does in this one process w
 process of ``trained_models`` does for ``NAME``: prepare its data (the featurised graphs, its
 crop stores, a frozen backbone's feature pass), train ``N`` steps with the profile's batches,
 learning rate and seed, then Table I on the test split as the profile's schedule scores it. A
-thread samples ``/proc/self/status`` every 50 ms and keeps each phase's peak (RSS, and its anonymous and file-backed parts); the resident set at a few steps
-and at the end is printed too, with the loop's and the evaluation's seconds. The checkpoint
+thread samples ``/proc/self/status`` every 50 ms and keeps each phase's peak (RSS, and its
+anonymous and file-backed parts); the resident set at a few steps and at the end is printed too,
+with the loop's and the evaluation's seconds. The checkpoint
 goes to a temporary folder under ``runs/<profile>/``, removed at the end; nothing else is
 written but the feature caches that a real training would write.
 
