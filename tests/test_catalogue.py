@@ -192,6 +192,49 @@ def test_weld_map_joins_seams_not_the_two_sides():
     assert set(weld[used[used < k]]).isdisjoint(weld[used[used >= k]])
 
 
+def _face_front_a_yaw_at_a_time(R, verts):
+    """face_front as it was written first: each yaw's matrix, its product, its depth, in turn."""
+    best, best_depth = R, np.inf
+    for deg in range(0, 180, 3):
+        a = np.radians(deg)
+        Y = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+        Rt = Y @ R
+        depth = float(np.ptp((verts @ Rt.T)[:, 1]))
+        if depth < best_depth - 1e-6:
+            best, best_depth = Rt, depth
+    return best
+
+
+def test_face_front_gives_the_bytes_of_a_yaw_at_a_time():
+    """The yaws' depths from one matrix product pick the yaw the loop picked, and the pose is its
+    bytes: the libraries do not change. Boxes (ties between a yaw and the one 90 degrees on),
+    prisms and irregular hulls, in every stable pose and in random orientations."""
+    import trimesh.poses
+    from scipy.spatial.transform import Rotation
+
+    from hms.objects.mesh_tools import face_front
+
+    rng = np.random.default_rng(0)
+    hulls = [trimesh.creation.box((0.2, 0.1, 0.3)), trimesh.creation.box((0.1, 0.1, 0.1)),
+             trimesh.creation.cylinder(0.04, 0.2, sections=6), trimesh.creation.cylinder(0.05, 0.1, sections=32),
+             *(trimesh.convex.convex_hull(rng.normal(size=(40, 3)) * (0.1, 0.05, 0.2)) for _ in range(4))]
+    rotations = [Rotation.random(random_state=k).as_matrix() for k in range(5)]
+    n = 0
+    for hull in hulls:
+        verts = np.asarray(hull.vertices)
+        poses = [T[:3, :3] for T in trimesh.poses.compute_stable_poses(hull, n_samples=1)[0]]
+        for R in poses + rotations:
+            got, want = face_front(R, verts), _face_front_a_yaw_at_a_time(R, verts)
+            assert got.tobytes() == want.tobytes(), (hull.bounds.tolist(), R.tolist())
+            n += 1
+    assert n > 40
+    depth = lambda R: np.ptp((verts @ R.T)[:, 1])  # noqa: E731  and it is the shallowest of the yaws tried
+    R = rotations[0]
+    yawed = [np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]) @ R
+             for a in np.radians(np.arange(0, 180, 3))]
+    assert depth(face_front(R, verts)) <= min(depth(Y) for Y in yawed) + 1e-6
+
+
 def test_decimating_a_seamed_double_sided_model_keeps_its_look(tmp_path):
     """Seams welded and split again, the two sides apart: the decimated sphere renders as the
     full one (welding the sides together averages the normals away: colours off by ~80/255)."""
