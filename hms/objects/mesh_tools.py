@@ -74,14 +74,20 @@ def stable_poses(hull: trimesh.Trimesh, min_probability: float = 0.03, max_poses
     )
 
 
+#: the yaws face_front tries (0, 3, ..., 177 degrees) and the second row of each
+_YAWS = tuple(np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+              for a in (np.radians(deg) for deg in range(0, 180, 3)))
+_YAW_Y_ROWS = np.stack([Y[1] for Y in _YAWS])
+
+
 def face_front(R: np.ndarray, verts: np.ndarray) -> np.ndarray:
     """Add the yaw that turns the object's widest side to the camera (-y): the shallowest footprint.
 
     Stable-pose rotations come with an arbitrary yaw; shelves are stocked front-on, so each pose
     is normalised this way and placement only jitters around it. The yaws tried are 0, 3, ...,
-    177 degrees; the first within 1e-6 m of the shallowest wins. The depths of all of them come
-    from one matrix product (the rotated y axis of each yaw against the vertices), and the pose
-    returned is the one yaw's matrix times ``R``, as a yaw at a time would build it.
+    177 degrees, in turn; one replaces the best so far only when more than 1e-6 m shallower.
+    Their depths come from one matrix product (each yaw's rotated y axis against the vertices);
+    the pose returned is the chosen yaw's matrix times ``R``, as a yaw at a time built it.
     """
     y_rows = _YAW_Y_ROWS @ R  # each yaw's rotated y axis, in model coordinates
     depths = np.ptp(verts @ y_rows.T, axis=0)
@@ -90,12 +96,6 @@ def face_front(R: np.ndarray, verts: np.ndarray) -> np.ndarray:
         if depth < best_depth - 1e-6:
             best, best_depth = k, depth
     return _YAWS[best] @ R if best_depth < np.inf else R
-
-
-#: the yaws face_front tries (0, 3, ..., 177 degrees) and the second row of each
-_YAWS = tuple(np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-              for a in (np.radians(deg) for deg in range(0, 180, 3)))
-_YAW_Y_ROWS = np.stack([Y[1] for Y in _YAWS])
 
 
 def simple_hull(mesh: trimesh.Trimesh, max_faces: int = MAX_HULL_FACES,
