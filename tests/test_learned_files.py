@@ -30,7 +30,11 @@ train_variant(Path(sys.argv[1]), ModelConfig(), tc, Path(sys.argv[2]), None, Pat
               progress=lambda s, n, m: (print(s, flush=True), time.sleep(slow) if s > 160 else None))
 """
 
-BUSY = "import time\nt = time.time()\nwhile time.time() - t < 600: pass\n"
+#: a process that keeps one core busy, at the lowest priority: on an idle machine it takes a core
+#: as any other program would; in the parallel suite, whose other tests keep both cores busy, it
+#: takes next to nothing from them (at priority 0 it took its share of the two cores from them
+#: for as long as the second training ran)
+BUSY = "import os, time\nos.nice(19)\nt = time.time()\nwhile time.time() - t < 600: pass\n"
 
 
 def _train(dataset: Path, ckpt: Path, features: Path, slow: float = 0.0) -> subprocess.Popen:
