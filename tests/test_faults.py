@@ -109,27 +109,38 @@ def _wait_and_kill(proc, ready, timeout=240.0):
     raise AssertionError("the stage never started")
 
 
-def test_kill_9_at_three_points_then_a_rerun_gives_the_bytes_of_an_uninterrupted_run(ci_run, tmp_path):
-    """kill -9 of the whole ``hms run`` during the object import, the physics and the renders;
-    the rerun resumes, leaves no temporaries and gives the uninterrupted run's bytes; the killed
-    runs are marked failed in the Dagster instance."""
-    import hashlib
+def test_a_run_killed_thrice_then_finished_has_every_byte_of_an_uninterrupted_one(request, runs_dir, tmp_path):
+    """A second ``hms run --profile ci``, in a fresh folder and with its own Dagster instance, gets
+    kill -9 of its whole process group three times in its generation half: during the object
+    import (a model half written), the physics, the renders. A plain rerun resumes and finishes the
+    whole pipeline; every file of it has the bytes of the session's uninterrupted run, but those
+    INHERENTLY_VARYING lists (each with its reason), and nothing is left over or missing: the run
+    is the same twice, and the same after kills. The killed runs are marked failed in the instance.
+
+    The rerun runs as a user's does, with the terminal's bars, so its output also shows the
+    progress of the long stages: a bar per model (which of how many, steps, loss) and the
+    search's shards; in the Dagster log, the same figures as lines.
+
+    It asks for the session's run only to compare with it, after its own: it starts while the
+    session's run is being made (it is not among the tests that wait for it)."""
+    import re
     import subprocess
     import sys
 
-    from hms.core.paths import profile_dir
+    from dagster import DagsterInstance, DagsterRunStatus
 
-    runs, home = tmp_path / "runs", tmp_path / "dagster"
+    from hms.contents import INHERENTLY_VARYING, differences, run_contents
+    from hms.profiles import load_profile
+
+    runs = tmp_path / "runs"
     runs.mkdir()
-    home.mkdir()
-    env = dict(os.environ, HMS_RUNS=str(runs), HMS_DAGSTER_HOME=str(home))
+    env = {**os.environ, "HMS_RUNS": str(runs)}
+    env.pop("HMS_DAGSTER_HOME", None)  # the profile's own instance, under runs/ci/dagster
     root = runs / "ci"
-    # the generation only: the three kills land in it, and it is what is compared (the learning
-    # half's own kill -9 tests: test_training_faults.py, test_evaluation_faults.py)
-    cmd = [sys.executable, "-m", "pipeline.cli", "run", "--profile", "ci", "--no-progress", "--select", "*dataset_split"]
+    cmd = [sys.executable, "-m", "pipeline.cli", "run", "--profile", "ci"]
 
     def start():
-        return subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
+        return subprocess.Popen([*cmd, "--no-progress"], env=env, start_new_session=True, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL)
 
     def temporaries():
@@ -146,21 +157,27 @@ def test_kill_9_at_three_points_then_a_rerun_gives_the_bytes_of_an_uninterrupted
         killed += _wait_and_kill(start(), ready)
         left += temporaries()
     assert killed == 3 and left  # a half-written model folder at least
-    final = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
-    assert final.returncode == 0, final.stderr[-2000:]
+    final = subprocess.run([*cmd, "--log-level", "INFO"], capture_output=True, text=True, timeout=900, env=env)
+    assert final.returncode == 0, final.stderr[-3000:]
     assert "marked failed" in final.stderr
-
-    def contents(d):  # the generation stages' folders (not other assets' outputs, e.g. training)
-        return {p.relative_to(d).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-                for stage in ("objects", "layouts", "placements", "renders", "dataset")
-                for p in sorted((d / stage).rglob("*")) if p.is_file() and not p.name.endswith(".stats.json")}
-
-    want, got = contents(profile_dir("ci")), contents(root)
-    assert sorted(set(got) ^ set(want)) == []  # no leftovers, nothing missing
     assert temporaries() == []
-    assert [k for k in want if want[k] != got[k]] == []
-    from dagster import DagsterInstance, DagsterRunStatus
-
-    with DagsterInstance.from_config(str(home)) as instance:
+    with DagsterInstance.from_config(str(root / "dagster")) as instance:
         statuses = [r.status for r in instance.get_runs()]
     assert statuses.count(DagsterRunStatus.FAILURE) == 3 and DagsterRunStatus.STARTED not in statuses, statuses
+
+    request.getfixturevalue("ci_run")  # the session's run, uninterrupted (made meanwhile, or before)
+    a, b = run_contents(runs_dir / "ci"), run_contents(root)
+    assert len(a) > 500 and not differences(a, b), differences(a, b)[:20]  # nothing different, missing or left over
+    # the exceptions do exist and do vary (else they would not be listed)
+    assert {"dagster/*", "mlflow/*", "search/episodes/*.rrd"} <= set(INHERENTLY_VARYING)
+    rrd = sorted((root / "search" / "episodes").rglob("*.rrd"))[0]
+    assert rrd.read_bytes() != (runs_dir / "ci" / rrd.relative_to(root)).read_bytes()
+
+    err = final.stderr.replace("\r", "\n")
+    models = list(load_profile("ci").training.models)
+    for k, name in enumerate(models, 1):  # the bar of every model, finished, with its loss
+        assert re.search(rf"trained_models {k}/{len(models)} {name}: 100%.*6/6 .*loss \d", err), (name, err[-3000:])
+        assert re.search(rf"trained_models: model {k}/{len(models)} {name}: step 6/6, loss \d.*s elapsed", err), name
+    assert re.search(r"trained_models \d/\d hms_frozen_efficientnet feature pass: 100%", err)
+    assert re.search(r"search_episodes: 100%.*1/1", err)
+    assert re.search(r"object_placements: 100%", err)  # and the generation's, as before

@@ -105,40 +105,6 @@ def test_a_checkpoints_bytes_depend_on_its_contents_only(tmp_path):
     assert shared.read_bytes() == apart.read_bytes()
 
 
-def test_two_ci_runs_give_the_same_bytes_but_for_the_listed_files(ci_run, runs_dir, tmp_path):
-    """A second ``hms run --profile ci`` in a fresh folder: every file of runs/ci has the session
-    run's bytes except those INHERENTLY_VARYING lists (each with its reason). It runs as a user's
-    does, with the terminal's bars, so its output also shows the progress of the long stages: a
-    bar per model (which of how many, steps, loss) and the search's shards; in the Dagster log,
-    the same figures as lines."""
-    import re
-
-    from hms.contents import INHERENTLY_VARYING, differences, run_contents
-    from hms.profiles import load_profile
-
-    runs = tmp_path / "runs"
-    env = {**os.environ, "HMS_RUNS": str(runs)}
-    env.pop("HMS_DAGSTER_HOME", None)
-    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "run", "--profile", "ci", "--log-level", "INFO"],
-                          capture_output=True, text=True, timeout=900, env=env)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    a, b = run_contents(runs_dir / "ci"), run_contents(runs / "ci")
-    assert len(a) > 500 and not differences(a, b), differences(a, b)[:20]
-    # the exceptions do exist and do vary (else they would not be listed)
-    assert {"dagster/*", "mlflow/*", "search/episodes/*.rrd"} <= set(INHERENTLY_VARYING)
-    rrd = sorted((runs / "ci" / "search" / "episodes").rglob("*.rrd"))[0]
-    assert rrd.read_bytes() != (runs_dir / "ci" / rrd.relative_to(runs / "ci")).read_bytes()
-
-    err = proc.stderr.replace("\r", "\n")
-    models = list(load_profile("ci").training.models)
-    for k, name in enumerate(models, 1):  # the bar of every model, finished, with its loss
-        assert re.search(rf"trained_models {k}/{len(models)} {name}: 100%.*6/6 .*loss \d", err), (name, err[-3000:])
-        assert re.search(rf"trained_models: model {k}/{len(models)} {name}: step 6/6, loss \d.*s elapsed", err), name
-    assert re.search(r"trained_models \d/\d hms_frozen_efficientnet feature pass: 100%", err)
-    assert re.search(r"search_episodes: 100%.*1/1", err)
-    assert re.search(r"object_placements: 100%", err)  # and the generation's, as before
-
-
 # --- faults: each found by a check or a reader; a plain rerun ends with the untouched bytes ------
 
 def _flip(path: Path, at: float = 0.5) -> None:
