@@ -202,7 +202,9 @@ def cmd_run(args) -> int:
     for run_id in fail_abandoned_runs(instance):
         print(f"hms run: run {run_id} was killed (its process is gone); marked failed", file=sys.stderr)
     from hms.core.forkserver import start
+    from hms.core.home import keep_caches_inside
 
+    keep_caches_inside(profile.name)  # before the fork server's imports (torch._dynamo makes its cache folder)
     # the workers' fork server imports its libraries while the first stage starts; torch and
     # MLflow only when a stage that trains or searches is selected
     learning = {"trained_models", "search_episodes"}

@@ -168,3 +168,21 @@ def test_rerun_reads_its_analytics_off_from_the_private_home(ci_copy, tmp_path, 
     assert sorted(home.rglob("*")) == []
     assert not (Path(env["XDG_DATA_HOME"]) / "rerun" / "analytics").exists() or \
         not any((Path(env["XDG_DATA_HOME"]) / "rerun" / "analytics").iterdir())  # no event queued
+
+
+def test_hms_run_writes_nothing_into_home_or_the_temporary_folder(ci_run, runs_dir, tmp_path):
+    """A ``hms run`` whose selection trains (its fork server imports torch, MLflow and
+    ``torch._dynamo``, which makes a compiler cache folder in ``$TMPDIR`` by default) leaves an
+    empty ``HOME`` and an empty ``TMPDIR`` empty: its caches go to the profile's private home."""
+    home, tmp = tmp_path / "home", tmp_path / "tmp"
+    home.mkdir()
+    tmp.mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in UNSET and not k.startswith(("XDG_", "TORCHINDUCTOR_"))}
+    env.update(HOME=str(home), TMPDIR=str(tmp), HMS_RUNS=str(runs_dir))  # the profile's own instance
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "run", "--profile", "ci", "--select", "trained_models",
+                           "--no-progress"], env=env, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "materialised trained_models" in proc.stderr
+    assert sorted(tmp.rglob("*")) == [], f"hms run wrote into TMPDIR: {sorted(tmp.rglob('*'))[:10]}"
+    assert sorted(home.rglob("*")) == [], f"hms run wrote into HOME: {sorted(home.rglob('*'))[:10]}"
+    assert (runs_dir / "ci" / ".home" / ".cache" / "torchinductor").is_dir()  # where torch's folder went

@@ -27,7 +27,9 @@ Telemetry, as each tool decides it:
 hms's own processes (``hms run``, its workers, the runs ``hms dev`` launches) keep ``HOME`` but put
 their caches inside the profile's private home (:func:`keep_caches_inside`): matplotlib's font
 cache (``MPLCONFIGDIR``, else ``~/.cache/matplotlib`` and ``~/.config/matplotlib``) and anything
-under ``XDG_CACHE_HOME`` (torch's and Hugging Face's caches among them).
+under ``XDG_CACHE_HOME`` (torch's and Hugging Face's caches among them), and torch's compiler
+cache (``TORCHINDUCTOR_CACHE_DIR``: ``import torch._dynamo`` creates its folder, by default
+``$TMPDIR/torchinductor_<user>``, even when nothing is compiled).
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ def keep_caches_inside(profile_name: str) -> None:
     home = private_home(profile_name)
     os.environ["MPLCONFIGDIR"] = str(home / ".config" / "matplotlib")
     os.environ["XDG_CACHE_HOME"] = str(home / XDG_DIRS["XDG_CACHE_HOME"])
+    os.environ["TORCHINDUCTOR_CACHE_DIR"] = str(home / XDG_DIRS["XDG_CACHE_HOME"] / "torchinductor")
     os.environ.update(TELEMETRY_OFF)
 
 
@@ -71,6 +74,7 @@ def child_env(profile_name: str, base: dict[str, str] | None = None) -> dict[str
         env[var] = str(home / sub)
         (home / sub).mkdir(parents=True, exist_ok=True)
     env["MPLCONFIGDIR"] = str(home / ".config" / "matplotlib")
+    env["TORCHINDUCTOR_CACHE_DIR"] = str(home / XDG_DIRS["XDG_CACHE_HOME"] / "torchinductor")
     # a native window still reaches the user's display: X11's cookie is read from the real home
     # (XDG_RUNTIME_DIR, Wayland's socket, is left as it is: a session folder, not the home)
     user_home = (base or os.environ).get("HOME")
