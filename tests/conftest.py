@@ -26,6 +26,23 @@ def runs_dir(tmp_path_factory) -> Path:
         os.environ["HMS_RUNS"] = old
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _temporaries_in_the_sessions_folder(tmp_path_factory):
+    """The temporary files of the processes the tests start go into this worker's folder of the
+    session (``TMPDIR``), which pytest removes with the session's others: what a process killed
+    by a test leaves behind (multiprocessing's ``pymp-*`` folders of a kill -9'd ``hms run``,
+    Chromium's ``org.chromium.Chromium.*``) no longer piles up in /tmp, run after run."""
+    d = tmp_path_factory.getbasetemp() / "tmp"
+    d.mkdir(exist_ok=True)
+    old = os.environ.get("TMPDIR")
+    os.environ["TMPDIR"] = str(d)
+    yield d
+    if old is None:
+        os.environ.pop("TMPDIR", None)
+    else:
+        os.environ["TMPDIR"] = old
+
+
 @pytest.fixture(scope="session")
 def ci_profile(runs_dir):
     from hms.profiles import load_profile
