@@ -196,7 +196,7 @@ def _suite_runs(before: dict, after: dict, pid: int | None = None, root: Path | 
 #: on 2 cores, in brackets). A scheduling hint only: a name missing here changes the order, never
 #: what runs.
 LONG_TESTS = (
-    "test_faults.py::test_a_run_killed_thrice_then_finished",  # (the kill -9 test, 115, and the second ci run, 96, in one)
+    "test_faults.py::test_a_run_killed_thrice_then_finished",  # (251 on 2026-12-21 23:44: the kill -9s and the second ci run)
     "test_determinism.py::test_outputs_do_not_depend_on_shard_size_or_workers",  # (213, the ci run's set-up included)
     "test_browser.py::test_dagster_ui_shows_every_stage",  # (133, with the module's hms run)
     "test_browser.py::test_replay_web_viewer",  # (50)
