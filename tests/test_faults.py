@@ -1,6 +1,6 @@
 """A stage's folder holds exactly what its profile asks for: stale outputs of a larger profile
 are removed (issue 9 item 6); temporaries of interrupted runs are removed at the stage's start
-(item 5)."""
+(item 5); a second whole run, killed three times and finished, has every byte of the first."""
 
 from __future__ import annotations
 
