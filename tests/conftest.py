@@ -43,6 +43,21 @@ def _temporaries_in_the_sessions_folder(tmp_path_factory):
         os.environ["TMPDIR"] = old
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _torch_threads_of_a_worker_share():
+    """Under pytest-xdist, torch's intra-op threads in each worker: its share of the cores (one
+    here: four workers on two cores). Two threads a worker only wait for each other on cores the
+    other workers hold: `tests/test_learning_model.py` beside three busy processes took 13.1-14.6
+    CPU s with two threads and 5.3-5.5 with one, in half the wall time (2026-12-22). The stages'
+    own thread counts are the product's (training's ``threads``, one per search worker), set in
+    their code, not here."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT") or 0)
+    if workers:
+        import torch
+
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
+
+
 @pytest.fixture(scope="session")
 def ci_profile(runs_dir):
     from hms.profiles import load_profile
