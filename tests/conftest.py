@@ -9,21 +9,32 @@ from __future__ import annotations
 import os
 import shutil
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
 
 
+@contextmanager
+def _environ(name: str, value: str):
+    """``os.environ[name]`` set to ``value`` inside the block (inherited by the processes started
+    in it), then as it was."""
+    old = os.environ.get(name)
+    os.environ[name] = value
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = old
+
+
 @pytest.fixture(scope="session")
 def runs_dir(tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("runs")
-    old = os.environ.get("HMS_RUNS")
-    os.environ["HMS_RUNS"] = str(d)  # inherited by worker processes
-    yield d
-    if old is None:
-        os.environ.pop("HMS_RUNS", None)
-    else:
-        os.environ["HMS_RUNS"] = old
+    with _environ("HMS_RUNS", str(d)):  # inherited by worker processes
+        yield d
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -34,13 +45,8 @@ def _temporaries_in_the_sessions_folder(tmp_path_factory):
     Chromium's ``org.chromium.Chromium.*``) no longer piles up in /tmp, run after run."""
     d = tmp_path_factory.getbasetemp() / "tmp"
     d.mkdir(exist_ok=True)
-    old = os.environ.get("TMPDIR")
-    os.environ["TMPDIR"] = str(d)
-    yield d
-    if old is None:
-        os.environ.pop("TMPDIR", None)
-    else:
-        os.environ["TMPDIR"] = old
+    with _environ("TMPDIR", str(d)):
+        yield d
 
 
 @pytest.fixture(scope="session", autouse=True)
