@@ -52,14 +52,20 @@ def private_home(profile_name: str) -> Path:
     return ProfilePaths.of(profile_name).home
 
 
+def tool_cache_dirs(home: Path) -> dict[str, str]:
+    """The variables that put matplotlib's and torch's compiler caches under ``home`` (the ones
+    ``XDG_CACHE_HOME`` does not cover)."""
+    return {"MPLCONFIGDIR": str(home / ".config" / "matplotlib"),
+            "TORCHINDUCTOR_CACHE_DIR": str(home / XDG_DIRS["XDG_CACHE_HOME"] / "torchinductor")}
+
+
 def keep_caches_inside(profile_name: str) -> None:
     """This process and the ones it starts from now on (workers) put their caches in the profile's
     private home instead of the user's, and send no telemetry. Nothing is created here: each
     library creates its folder when it writes."""
     home = private_home(profile_name)
-    os.environ["MPLCONFIGDIR"] = str(home / ".config" / "matplotlib")
     os.environ["XDG_CACHE_HOME"] = str(home / XDG_DIRS["XDG_CACHE_HOME"])
-    os.environ["TORCHINDUCTOR_CACHE_DIR"] = str(home / XDG_DIRS["XDG_CACHE_HOME"] / "torchinductor")
+    os.environ.update(tool_cache_dirs(home))
     os.environ.update(TELEMETRY_OFF)
 
 
@@ -73,8 +79,7 @@ def child_env(profile_name: str, base: dict[str, str] | None = None) -> dict[str
     for var, sub in XDG_DIRS.items():
         env[var] = str(home / sub)
         (home / sub).mkdir(parents=True, exist_ok=True)
-    env["MPLCONFIGDIR"] = str(home / ".config" / "matplotlib")
-    env["TORCHINDUCTOR_CACHE_DIR"] = str(home / XDG_DIRS["XDG_CACHE_HOME"] / "torchinductor")
+    env.update(tool_cache_dirs(home))
     # a native window still reaches the user's display: X11's cookie is read from the real home
     # (XDG_RUNTIME_DIR, Wayland's socket, is left as it is: a session folder, not the home)
     user_home = (base or os.environ).get("HOME")
