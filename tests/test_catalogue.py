@@ -192,13 +192,16 @@ def test_weld_map_joins_seams_not_the_two_sides():
     assert set(weld[used[used < k]]).isdisjoint(weld[used[used >= k]])
 
 
+def _yaw(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+
+
 def _face_front_a_yaw_at_a_time(R, verts):
     """face_front as it was written first: each yaw's matrix, its product, its depth, in turn."""
     best, best_depth = R, np.inf
     for deg in range(0, 180, 3):
-        a = np.radians(deg)
-        Y = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-        Rt = Y @ R
+        Rt = _yaw(deg) @ R
         depth = float(np.ptp((verts @ Rt.T)[:, 1]))
         if depth < best_depth - 1e-6:
             best, best_depth = Rt, depth
@@ -228,11 +231,10 @@ def test_face_front_gives_the_bytes_of_a_yaw_at_a_time():
             assert got.tobytes() == want.tobytes(), (hull.bounds.tolist(), R.tolist())
             n += 1
     assert n > 40
-    depth = lambda R: np.ptp((verts @ R.T)[:, 1])  # noqa: E731  and it is the shallowest of the yaws tried
-    R = rotations[0]
-    yawed = [np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]) @ R
-             for a in np.radians(np.arange(0, 180, 3))]
-    assert depth(face_front(R, verts)) <= min(depth(Y) for Y in yawed) + 1e-6
+    # and it is the shallowest of the yaws tried (an irregular hull, a random orientation)
+    verts, R = np.asarray(hulls[-1].vertices), rotations[0]
+    depths = [np.ptp((verts @ (_yaw(deg) @ R).T)[:, 1]) for deg in range(0, 180, 3)]
+    assert np.ptp((verts @ face_front(R, verts).T)[:, 1]) <= min(depths) + 1e-6
 
 
 def test_decimating_a_seamed_double_sided_model_keeps_its_look(tmp_path):
