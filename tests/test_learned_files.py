@@ -31,9 +31,9 @@ train_variant(Path(sys.argv[1]), ModelConfig(), tc, Path(sys.argv[2]), None, Pat
 """
 
 #: a process that keeps one core busy, at the lowest priority: on an idle machine it takes a core
-#: as any other program would; in the parallel suite, whose other tests keep both cores busy, it
-#: takes next to nothing from them (at priority 0 it took its share of the two cores from them
-#: for as long as the second training ran)
+#: as any other program would (5.0 CPU s in 5 s alone); in the parallel suite, whose other tests
+#: keep both cores busy, it takes next to nothing from them (0.19 CPU s in 10 s beside two busy
+#: processes on the two cores, 2026-12-22; at priority 0 it takes its share of the two)
 BUSY = "import os, time\nos.nice(19)\nt = time.time()\nwhile time.time() - t < 600: pass\n"
 
 
