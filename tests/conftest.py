@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import shutil
 import sys
+import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -45,8 +46,15 @@ def _temporaries_in_the_sessions_folder(tmp_path_factory):
     Chromium's ``org.chromium.Chromium.*``) no longer piles up in /tmp, run after run."""
     d = tmp_path_factory.getbasetemp() / "tmp"
     d.mkdir(exist_ok=True)
-    with _environ("TMPDIR", str(d)):
-        yield d
+    # this process's own temporaries too (an in-process Dask cluster's dask-scratch-space, the
+    # torchinductor_<user> folder torch._dynamo's import makes): `tempfile` keeps the folder it
+    # found first, and pytest's basetemp has already asked it for /tmp
+    cached, tempfile.tempdir = tempfile.tempdir, str(d)
+    try:
+        with _environ("TMPDIR", str(d)):
+            yield d
+    finally:
+        tempfile.tempdir = cached
 
 
 @pytest.fixture(scope="session", autouse=True)

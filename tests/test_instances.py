@@ -75,3 +75,22 @@ def test_the_suites_runs_in_a_users_instance_are_found_and_the_users_own_are_not
     assert len(leaked) == 1 and str(tmp_path / "suite_runs") in leaked[0], leaked
     run(dict(base, HMS_RUNS=str(user_runs)))  # a test's subprocess writing into the user's runs/ itself
     assert len(_suite_runs(before, _user_instances(user_runs), root=user_runs)) == 2
+
+
+def test_the_suites_own_temporaries_go_into_its_folder(tmp_path_factory):
+    """The tests' own processes keep their temporaries in the session's folder, as the processes
+    they start do (conftest: ``TMPDIR``): `tempfile`'s, and with it torch's compiler cache folder
+    (made by ``import torch._dynamo``) and an in-process Dask cluster's scratch space. pytest's
+    basetemp asks `tempfile` for its folder before the conftest sets ``TMPDIR``, and `tempfile`
+    keeps the first answer: the suite left /tmp/torchinductor_root and /tmp/dask-scratch-space
+    behind (2026-12-22) until the conftest set `tempfile.tempdir` too."""
+    import tempfile
+    from pathlib import Path
+
+    from torch._inductor.runtime.cache_dir_utils import default_cache_dir
+
+    ours = tmp_path_factory.getbasetemp() / "tmp"
+    assert Path(os.environ["TMPDIR"]) == ours
+    assert Path(tempfile.gettempdir()) == ours, tempfile.gettempdir()
+    if "TORCHINDUCTOR_CACHE_DIR" not in os.environ:  # a profile's run in this process sets its own (its home)
+        assert Path(default_cache_dir()).parent == ours, default_cache_dir()
