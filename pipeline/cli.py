@@ -463,20 +463,26 @@ def cmd_episodes(args) -> int:
 
 def cmd_replay(args) -> int:
     from hms.core.home import private_home, rerun_env
-    from hms.episodes.replay import resolve_recording, viewer_command, web_url
+    from hms.episodes.replay import resolve_recording, serve_recording, viewer_command, web_url
 
     profile = load_profile(args.profile)
     path = resolve_recording(profile, args.episode)
     if not args.web and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise ConfigError("no display for the native Rerun viewer: use --web (the web viewer on 127.0.0.1)")
-    cmd = viewer_command(path, args.web, args.port, args.grpc_port)
     env = rerun_env(profile.name)  # analytics off, nothing written to the user's home
-    if args.web:
-        print(f"hms replay: {path.name} in Rerun's web viewer: {web_url(args.port, args.grpc_port)} "
-              "(Ctrl-C or SIGTERM stops it)", file=sys.stderr)
-    else:
+    if not args.web:
         print(f"hms replay: {path.name} in the Rerun viewer", file=sys.stderr)
-    return _serve(cmd, env, cwd=private_home(profile.name))
+        return _serve(viewer_command(path, False), env, cwd=private_home(profile.name))
+    if args.rrd_port == args.port:
+        raise ConfigError(f"--rrd-port {args.rrd_port}: the web viewer's --port; choose another")
+    server, url = serve_recording(path, args.rrd_port, args.port)
+    try:
+        print(f"hms replay: {path.name} in Rerun's web viewer: {web_url(args.port, url)} "
+              f"(the recording at {url}; Ctrl-C or SIGTERM stops it)", file=sys.stderr)
+        return _serve(viewer_command(url, True, args.port), env, cwd=private_home(profile.name))
+    finally:
+        server.shutdown()
+        server.server_close()
 
 
 def cmd_profiles(args) -> int:
@@ -696,8 +702,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--profile", default="quick")
     r.add_argument("--web", action="store_true", help="serve Rerun's web viewer on 127.0.0.1 and print its URL")
     r.add_argument("--port", type=_int_in(*PORT_RANGE), default=9090, help="web viewer port (default 9090)")
-    r.add_argument("--grpc-port", type=_int_in(*PORT_RANGE), default=9876,
-                   help="port of the recording's gRPC server (default 9876)")
+    r.add_argument("--rrd-port", type=_int_in(*PORT_RANGE), default=9876,
+                   help="port the recording is served on, to the web viewer (default 9876)")
     r.set_defaults(fn=cmd_replay)
 
     m = sub.add_parser("mlflow", help="serve the MLflow UI of a profile's training runs on 127.0.0.1")

@@ -23,6 +23,7 @@ import socket
 import subprocess
 import sys
 import time
+import urllib.parse
 import urllib.request
 from contextlib import contextmanager
 from pathlib import Path
@@ -444,18 +445,24 @@ def test_replay_web_viewer_loads_the_episode(ci_copy, ci_profile, browser, tmp_p
     monkeypatch.setenv("HMS_RUNS", str(runs))
     index = read_index(ci_profile)
     episode = index[(index["row"] == "hms") & (index["column"] == "hms") & index["logged"]].iloc[0]["episode"]
-    port, grpc = _free_port(), _free_port()
-    while grpc == port:
-        grpc = _free_port()
+    episode_rrd = runs / "ci" / index.set_index("episode").loc[episode, "rrd"]
+    port, rrd = _free_port(), _free_port()
+    while rrd == port:
+        rrd = _free_port()
     log = tmp_path / "replay.log"
-    with serve(["replay", "--profile", "ci", "--web", episode, "--port", str(port), "--grpc-port", str(grpc)],
+    with serve(["replay", "--profile", "ci", "--web", episode, "--port", str(port), "--rrd-port", str(rrd)],
                _env(runs), f"http://127.0.0.1:{port}/", log):
-        assert _listening(grpc), f"the gRPC port {grpc} is not listening:\n{log.read_text()[-2000:]}"
         out = log.read_text()
-        url = re.search(r"http://127\.0\.0\.1:\d+/\?url=\S+", out)
-        assert url and f":{port}/" in url[0] and f"{grpc}%2Fproxy" in url[0], out[-2000:]
-        served = Path(re.search(r'Loading "([^"]+\.rrd)"', out)[1])
-        assert served.is_relative_to(runs.resolve()), served
+        url = re.search(r"http://127\.0\.0\.1:\d+/\?url=(\S+)", out)
+        served = f"http://127.0.0.1:{rrd}/{episode_rrd.name}"
+        assert url and f":{port}/" in url[0] and urllib.parse.unquote(url[1]) == served, out[-2000:]
+        # the episode's own bytes over plain HTTP, to the viewer's page only; no gRPC server (Rerun's
+        # proxy kept a core busy while a viewer was connected: hms/episodes/replay.py)
+        with urllib.request.urlopen(urllib.request.Request(served, headers={"Origin": f"http://127.0.0.1:{port}"}),
+                                    timeout=10) as r:
+            assert r.read() == episode_rrd.read_bytes()
+            assert r.headers["Access-Control-Allow-Origin"] == f"http://127.0.0.1:{port}"
+        assert "gRPC" not in out, out[-2000:]
         browser.goto(url[0], before_load=_KEEP_HANDLE)
         assert browser.wait_for("!!window.__rerun_handle", timeout=90), \
             f"the viewer never started: {browser.text()[:1000]} {browser.console[:5]}"
@@ -492,7 +499,7 @@ def test_replay_web_viewer_loads_the_episode(ci_copy, ci_profile, browser, tmp_p
                 break
         assert colours > 1500, f"{shot}: {colours} colours, the canvas looks blank"
     # the recording served holds the episode's entities
-    entities = {str(c.entity_path) for c in rc.RrdReader(str(served)).stream()}
+    entities = {str(c.entity_path) for c in rc.RrdReader(str(episode_rrd)).stream()}
     assert {"/graph", "/shelf/image", "/shelf/detections", "/actions"} <= entities, sorted(entities)
     assert any(e.startswith("/scores/") for e in entities), sorted(entities)
 

@@ -159,6 +159,68 @@ def test_replay_cli_refuses_outside_path_with_one_line(index, runs_dir, tmp_path
     assert "not inside the runs directory" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
 
+def test_the_web_replay_serves_the_recording_to_its_viewer_and_nothing_else(tmp_path):
+    """The web viewer's recording comes over plain HTTP from ``hms replay`` itself: that one file,
+    its bytes, readable by the viewer's page only (the CORS header names its origin, no other);
+    any other path 404; a taken port is a ConfigError naming --rrd-port."""
+    import socket
+    import urllib.error
+    import urllib.request
+
+    from hms.core.errors import ConfigError
+    from hms.episodes.replay import serve_recording
+
+    rec = tmp_path / "test_00000" / "hms hms.rrd"  # a space in the name: quoted in its URL
+    rec.parent.mkdir()
+    rec.write_bytes(b"RRF2" + bytes(range(256)) * 50)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server, url = serve_recording(rec, port, 9191)
+    try:
+        assert url == f"http://127.0.0.1:{port}/hms%20hms.rrd"
+
+        def get(u, origin=None, method="GET"):
+            req = urllib.request.Request(u, method=method, headers={"Origin": origin} if origin else {})
+            with urllib.request.urlopen(req, timeout=10) as r:
+                return r.read(), r.headers
+
+        body, headers = get(url, "http://127.0.0.1:9191")
+        assert body == rec.read_bytes() and headers["Access-Control-Allow-Origin"] == "http://127.0.0.1:9191"
+        body, headers = get(url, "http://127.0.0.1:9192")  # another page: its browser refuses it the bytes
+        assert "Access-Control-Allow-Origin" not in headers
+        body, headers = get(url, method="HEAD")
+        assert body == b"" and int(headers["Content-Length"]) == rec.stat().st_size
+        for other in ("/", "/x.rrd", "/../hms%20hms.rrd", "/test_00000/hms%20hms.rrd", "/hms%20hms.mcap"):
+            with pytest.raises(urllib.error.HTTPError) as e:
+                get(f"http://127.0.0.1:{port}{other}")
+            assert e.value.code == 404, other
+        with pytest.raises(ConfigError, match=f"--rrd-port {port}: cannot serve the recording there"):
+            serve_recording(rec, port, 9191)  # the port is taken (by the first)
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+def test_replay_cli_names_a_taken_or_shared_port_with_one_line(index, runs_dir, capsys, monkeypatch):
+    import socket
+
+    from pipeline.cli import main
+
+    monkeypatch.setenv("HMS_RUNS", str(runs_dir))
+    episode = str(index[index["logged"]].iloc[0]["episode"])
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert main(["replay", "--profile", "ci", "--web", episode, "--rrd-port", str(port)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"--rrd-port {port}: cannot serve the recording there" in err[0], err
+    assert main(["replay", "--profile", "ci", "--web", episode, "--port", "9300", "--rrd-port", "9300"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--rrd-port 9300: the web viewer's --port" in err[0], err
+
+
 def test_episodes_cli_lists_pairs(index, runs_dir, capsys, monkeypatch):
     from pipeline.cli import main
 

@@ -84,10 +84,10 @@ def _cases(runs: Path) -> dict[str, tuple[list[str], list[int]]]:
     ports: list[int] = []
     for _ in range(4):
         ports.append(_free_port(tuple(ports)))
-    web, grpc, ml, dev = ports
+    web, rrd, ml, dev = ports
     return {
-        "replay": (["replay", "--profile", "ci", "--web", _episode(runs), "--port", str(web), "--grpc-port", str(grpc)],
-                   [web, grpc]),
+        "replay": (["replay", "--profile", "ci", "--web", _episode(runs), "--port", str(web), "--rrd-port", str(rrd)],
+                   [web, rrd]),
         "mlflow": (["mlflow", "--profile", "ci", "--port", str(ml)], [ml]),
         "dev": (["dev", "--profile", "ci", "--port", str(dev)], [dev]),
     }

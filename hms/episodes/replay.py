@@ -5,6 +5,14 @@ the path of its ``.rrd``; either must resolve to a file inside the runs director
 ``HMS_RUNS``): a path elsewhere, through ``..`` or a symbolic link, is refused, and so is a
 recording whose bytes differ from those its search shard's record lists. The viewer is the
 ``rerun`` executable of the installed ``rerun-sdk``, so its version is the SDK's.
+
+The web viewer (``--web``) is Rerun's, served on 127.0.0.1 by ``rerun --serve-web``; the
+recording itself comes to it over plain HTTP from ``hms replay``'s own process
+(:func:`serve_recording`), one file and nothing else. Why not Rerun's gRPC proxy, which
+``rerun --serve-web FILE`` starts: it kept a core busy for as long as a viewer was connected.
+Measured with a headless Chromium on the ci episode (Rerun 0.41.0, this 2-core VM, 2026-12-22):
+``hms replay``'s processes took 18.3-18.5 CPU s in 20 s through the proxy, 0.03-0.07 with the
+file over HTTP (docs/BENCHMARKS.md, "The replay's recording over HTTP").
 """
 
 from __future__ import annotations
@@ -12,7 +20,10 @@ from __future__ import annotations
 import os
 import shutil
 import sys
+import threading
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
+from urllib.parse import quote
 
 from hms.core.config import Profile
 from hms.core.errors import ConfigError
@@ -92,14 +103,59 @@ def rerun_executable() -> str:
     return found
 
 
-def viewer_command(path: Path, web: bool, web_port: int = 9090, grpc_port: int = 9876) -> list[str]:
-    """The command that opens ``path``: the native viewer, or the web viewer served on 127.0.0.1."""
+def viewer_command(source: Path | str, web: bool, web_port: int = 9090) -> list[str]:
+    """The command that opens ``source``: the native viewer on a path, or Rerun's web viewer
+    served on 127.0.0.1 for a recording's URL (:func:`serve_recording`): with a URL it loads
+    directly, ``rerun --serve-web`` hosts the viewer only, no gRPC server."""
     exe = rerun_executable()
     if web:
-        return [exe, "--serve-web", str(path), "--bind", "127.0.0.1", "--web-viewer-port", str(web_port),
-                "--port", str(grpc_port)]
-    return [exe, str(path)]
+        return [exe, "--serve-web", str(source), "--bind", "127.0.0.1", "--web-viewer-port", str(web_port)]
+    return [exe, str(source)]
 
 
-def web_url(web_port: int, grpc_port: int) -> str:
-    return f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy"
+def web_url(web_port: int, recording_url: str) -> str:
+    """The address to open: Rerun's web viewer, told to load ``recording_url``."""
+    return f"http://127.0.0.1:{web_port}/?url={quote(recording_url, safe='')}"
+
+
+def serve_recording(path: Path, port: int, viewer_port: int) -> tuple[ThreadingHTTPServer, str]:
+    """Serve the one file ``path`` at ``http://127.0.0.1:<port>/<its name>``, in a thread of this
+    process, for the web viewer of ``viewer_port`` (its origin is the one allowed to read it:
+    a page of another origin gets the bytes refused by its browser). Any other path is 404.
+    Returns the server (``shutdown()`` stops it) and the file's URL."""
+    name, origins = quote(path.name), {f"http://127.0.0.1:{viewer_port}", f"http://localhost:{viewer_port}"}
+
+    class Recording(BaseHTTPRequestHandler):
+        def _head(self) -> bool:
+            if self.path.split("?", 1)[0] != f"/{name}":
+                self.send_error(404, "only the episode's recording is served here")
+                return False
+            self.send_response(200)
+            self.send_header("Content-Type", "application/octet-stream")
+            self.send_header("Content-Length", str(path.stat().st_size))
+            self.send_header("Cache-Control", "no-store")
+            origin = self.headers.get("Origin")
+            if origin in origins:
+                self.send_header("Access-Control-Allow-Origin", origin)
+            self.end_headers()
+            return True
+
+        def do_HEAD(self):  # noqa: N802 (http.server's names)
+            self._head()
+
+        def do_GET(self):  # noqa: N802
+            if self._head():
+                with path.open("rb") as f:
+                    shutil.copyfileobj(f, self.wfile)
+
+        def log_message(self, format, *args):  # the viewer's requests are not the user's news
+            pass
+
+    try:
+        server = ThreadingHTTPServer(("127.0.0.1", port), Recording)
+    except OSError as e:
+        raise ConfigError(f"--rrd-port {port}: cannot serve the recording there ({e.strerror}); "
+                          "choose a free port with --rrd-port") from None
+    server.daemon_threads = True
+    threading.Thread(target=server.serve_forever, name="hms-replay-recording", daemon=True).start()
+    return server, f"http://127.0.0.1:{port}/{name}"
