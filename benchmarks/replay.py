@@ -102,7 +102,8 @@ def main() -> None:
                 sys.exit(f"benchmarks/replay.py: hms replay printed no address:\n{log.read_text()[-2000:]}")
             browser = subprocess.Popen([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
                                         f"--user-data-dir={tmp}/chromium", "--window-size=1600,1000", url],
-                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+                                       env=dict(os.environ, TMPDIR=tmp))  # its temporaries go with tmp
             time.sleep(args.warm)
             a = (_cpu_of(_tree(hms.pid)), _cpu_of(_tree(browser.pid)))
             time.sleep(args.seconds)
