@@ -328,6 +328,23 @@ def fail_abandoned_runs(instance) -> list[str]:
 STOP_GRACE_S = 10.0
 
 
+def _require_free_port(option: str, port: int) -> None:
+    """A port that something already listens on, named before the server starts. The servers
+    themselves found it only after their start-up: Rerun and MLflow with exit status 1 after their
+    logs, and `dagster dev` not at all (its daemon and code server kept running, the UI nowhere;
+    2026-12-22). SO_REUSEADDR as the servers set it: a port only lingering from a closed
+    connection is free to them, and to this check."""
+    import socket
+
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError as e:
+            raise ConfigError(f"{option} {port}: 127.0.0.1:{port} is in use ({e.strerror}); "
+                              f"choose a free port with {option}") from None
+
+
 def _serve(cmd: list[str], env: dict[str, str], cwd: Path | None = None, grace: float = STOP_GRACE_S,
            stop_signal: int = signal.SIGINT) -> int:
     """Run a viewer or server until it ends or this process is told to stop (SIGINT, SIGTERM).
@@ -386,6 +403,7 @@ def cmd_dev(args) -> int:
 
     root = repo_root()
     profile = load_profile(args.profile or os.environ.get("HMS_PROFILE") or "quick")
+    _require_free_port("--port", args.port)
     env = dict(child_env(profile.name), DAGSTER_HOME=str(_dagster_home(profile.name)), HMS_PROFILE=profile.source)
     cmd = [sys.executable, "-m", "dagster", "dev", "-h", "127.0.0.1", "-p", str(args.port)]
     print(f"hms dev: Dagster UI of profile {profile.name} on http://127.0.0.1:{args.port} (instance {env['DAGSTER_HOME']}; "
@@ -418,6 +436,7 @@ def cmd_mlflow(args) -> int:
     from hms.learning.tracking import confine_artifact_locations
 
     profile = load_profile(args.profile)
+    _require_free_port("--port", args.port)
     uri = mlflow_uri(profile)
     folder = profile.paths.mlflow
     artifacts = (folder / "artifacts").resolve()
@@ -475,6 +494,7 @@ def cmd_replay(args) -> int:
         return _serve(viewer_command(path, False), env, cwd=private_home(profile.name))
     if args.rrd_port == args.port:
         raise ConfigError(f"--rrd-port {args.rrd_port}: the web viewer's --port; choose another")
+    _require_free_port("--port", args.port)
     server, url = serve_recording(path, args.rrd_port, args.port)
     try:
         print(f"hms replay: {path.name} in Rerun's web viewer: {web_url(args.port, url)} "

@@ -603,6 +603,29 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.parametrize("command", ["dev", "mlflow", "replay"])
+def test_a_taken_port_is_named_before_the_server_starts(ci_run, runs_dir, capsys, monkeypatch, command):
+    """A server's port that something already listens on: exit 2, one line naming the option,
+    before anything starts (Rerun and MLflow refused it themselves only after starting, with exit
+    status 1, and `dagster dev` kept running without its UI)."""
+    import pipeline.cli
+    from hms.episodes.index import read_index
+
+    monkeypatch.setenv("HMS_RUNS", str(runs_dir))
+    # a server started here would be one that missed the taken port (`dagster dev` then never ends)
+    monkeypatch.setattr(pipeline.cli, "_serve", lambda *a, **k: pytest.fail(f"{command} was started on a taken port"))
+    episode = str(read_index(load_profile("ci")).query("logged")["episode"].iloc[0])
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = str(taken.getsockname()[1])
+        argv = {"dev": ["dev", "--profile", "ci", "--port", port], "mlflow": ["mlflow", "--profile", "ci", "--port", port],
+                "replay": ["replay", "--profile", "ci", "--web", episode, "--port", port]}[command]
+        assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"--port {port}: 127.0.0.1:{port} is in use" in err[0], err
+
+
 @pytest.mark.dev_server
 def test_dev_serves_the_ui_and_stops_on_sigint(tmp_path):
     """`hms dev` on a temporary instance (HMS_DAGSTER_HOME) answers /server_info and exits on SIGINT.
