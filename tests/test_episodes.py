@@ -205,15 +205,19 @@ def test_the_web_replay_serves_the_recording_to_its_viewer_and_nothing_else(tmp_
 def test_replay_cli_names_a_taken_or_shared_port_with_one_line(index, runs_dir, capsys, monkeypatch):
     import socket
 
+    import pipeline.cli
     from pipeline.cli import main
 
     monkeypatch.setenv("HMS_RUNS", str(runs_dir))
+    monkeypatch.setattr(pipeline.cli, "_serve", lambda *a, **k: pytest.fail("the viewer was started"))
     episode = str(index[index["logged"]].iloc[0]["episode"])
-    with socket.socket() as taken:
+    with socket.socket() as taken, socket.socket() as free:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
-        port = taken.getsockname()[1]
-        assert main(["replay", "--profile", "ci", "--web", episode, "--rrd-port", str(port)]) == 2
+        free.bind(("127.0.0.1", 0))
+        port, web = taken.getsockname()[1], free.getsockname()[1]
+        free.close()  # the viewer's port, free
+        assert main(["replay", "--profile", "ci", "--web", episode, "--port", str(web), "--rrd-port", str(port)]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and f"--rrd-port {port}: cannot serve the recording there" in err[0], err
     assert main(["replay", "--profile", "ci", "--web", episode, "--port", "9300", "--rrd-port", "9300"]) == 2
