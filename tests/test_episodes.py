@@ -123,6 +123,36 @@ def test_rrd_files_verify_and_read_back(index, runs_dir):
     assert {"/graph", "/shelf/image", "/shelf/detections", "/actions"} <= entities
     assert any(e.startswith("/scores/") for e in entities)
     assert sum(c.num_rows for c in chunks if str(c.entity_path) == "/actions") == r["actions"]
+    # the scene graph drawn where tree_positions puts it, every node in a place of its own, and the
+    # recording opened paused: either alone left Rerun's web viewer repainting all the time
+    nodes = [b for b in (c.to_record_batch() for c in chunks if str(c.entity_path) == "/graph")
+             if "GraphNodes:node_ids" in b.schema.names]
+    assert nodes and all("GraphNodes:positions" in b.schema.names for b in nodes), [b.schema.names for b in nodes]
+    ids, xy = nodes[0].column("GraphNodes:node_ids")[0].as_py(), nodes[0].column("GraphNodes:positions")[0].as_py()
+    assert len(xy) == len(ids) > 10 and len({tuple(p) for p in xy}) == len(ids)
+    panel = [b for b in (c.to_record_batch() for c in reader.stream(store=reader.blueprints()[0]))
+             if "TimePanelBlueprint:play_state" in b.schema.names]
+    assert [b.column("TimePanelBlueprint:play_state")[0].as_py() for b in panel] == [[1]]  # rerun's PlayState.Paused
+
+
+def test_the_scene_graph_is_drawn_as_a_tree():
+    """Levels left to right, a row per leaf in the order given, each parent level with the middle
+    of its children; a place named before its parent, or a room with nothing in it, still gets
+    its own spot."""
+    from hms.episodes.rerun_log import COLUMN_PX, ROW_PX, tree_positions
+
+    places = [("r0", "kitchen", 0, None), ("r0/c0", "fridge", 1, "r0"), ("r0/c0/s0", "shelf", 2, "r0/c0"),
+              ("r0/c0/s1", "shelf", 2, "r0/c0"), ("r1/c1/s2", "shelf", 2, "r1/c1"), ("r1", "garage", 0, None),
+              ("r1/c1", "shelves", 1, "r1"), ("r2", "closet", 0, None)]
+    at = tree_positions(places)
+    assert set(at) == {"house", *(k for k, *_ in places)}
+    assert {k: x for k, (x, _) in at.items()} == {"house": 0, "r0": COLUMN_PX, "r1": COLUMN_PX, "r2": COLUMN_PX,
+                                                  "r0/c0": 2 * COLUMN_PX, "r1/c1": 2 * COLUMN_PX, "r0/c0/s0": 3 * COLUMN_PX,
+                                                  "r0/c0/s1": 3 * COLUMN_PX, "r1/c1/s2": 3 * COLUMN_PX}
+    row = {k: y / ROW_PX for k, (_, y) in at.items()}
+    assert (row["r0/c0/s0"], row["r0/c0/s1"], row["r1/c1/s2"], row["r2"]) == (0, 1, 2, 3)  # the leaves, in order
+    assert row["r0/c0"] == row["r0"] == 0.5 and row["r1/c1"] == row["r1"] == 2 and row["house"] == (0.5 + 3) / 2
+    assert len(set(at.values())) == len(at)
 
 
 def test_replay_resolves_ids_and_refuses_paths_outside_runs(index, ci_profile, runs_dir, tmp_path):

@@ -1,6 +1,6 @@
 """A :class:`~hms.episodes.timeline.Timeline` as a Rerun recording (``.rrd``), with a blueprint:
-the scene graph (graph view, nodes coloured by score, visited ones larger, the agent's place
-marked), the shelf as the agent sees it with its detections (boxes coloured by object score),
+the scene graph (graph view, drawn as a tree, nodes coloured by score, visited ones larger, the
+agent's place in green), the shelf as the agent sees it with its detections (boxes coloured by object score),
 the scores over the episode (time series of rooms, containers and the visible objects) and
 the actions as a text log. Timeline ``action``: step ``k`` is the state after the k-th action.
 
@@ -25,6 +25,47 @@ from hms.core.io import atomic_path
 from hms.episodes.timeline import Timeline
 
 os.environ.setdefault("RERUN_ANALYTICS", "0")  # nothing leaves the machine
+
+
+#: the colour of the agent's room, container and shelf in the scene graph: not on the score scale
+#: (blue -> yellow -> red, grey unscored), and readable on the viewer's light and dark themes
+AGENT_RGB = (0, 170, 70)
+#: the scene graph's drawing: one column per level (house, rooms, containers, shelves), a row per
+#: leaf, in pixels of the graph view (a label is ~90 px wide, ~16 px high)
+COLUMN_PX, ROW_PX = 150.0, 24.0
+
+
+def tree_positions(places: list[tuple[str, str, int, str | None]], root: str = "house") -> dict[str, tuple[float, float]]:
+    """Fixed positions of the scene graph's nodes (``root`` and every place: key, label, level,
+    parent key; no parent means a room): a tree drawn left to right, like a file browser. A node
+    without children takes the next row; a parent sits level with the middle of its children.
+
+    Why fixed: with no positions, Rerun's graph view lays the graph out by a force simulation,
+    which piles the labels of a house's 35-60 nodes on each other and never comes to rest; with
+    them and the recording opened paused (:func:`write_rrd`), the web viewer's Chromium took 1.7
+    CPU s in 20 s instead of 36.6, where either alone still took 36.6-36.8 (docs/BENCHMARKS.md,
+    "Replay")."""
+    children: dict[str, list[str]] = {root: []}
+    level = {root: -1}
+    for key, _, lvl, parent in places:
+        children.setdefault(key, [])
+        children.setdefault(parent or root, []).append(key)
+        level[key] = lvl
+    out: dict[str, tuple[float, float]] = {}
+    next_row = 0
+
+    def place(key: str) -> float:
+        nonlocal next_row
+        rows = [place(c) for c in children[key]]
+        if rows:
+            row = (rows[0] + rows[-1]) / 2
+        else:
+            row, next_row = float(next_row), next_row + 1
+        out[key] = ((level[key] + 1) * COLUMN_PX, row * ROW_PX)
+        return row
+
+    place(root)
+    return out
 
 
 def _rgb255(score: float | None) -> tuple[int, int, int]:
@@ -104,6 +145,9 @@ def write_rrd(tl: Timeline, path: Path) -> Path:
                 ),
                 column_shares=[2, 3],
             ),
+            # paused at the first action (play to watch it): a viewer left following the end of the
+            # recording repaints all the time (a core of Chromium's: tree_positions)
+            rrb.TimePanel(state="collapsed", play_state="paused"),
             collapse_panels=True,
         )
         rec.save(tmp, default_blueprint=blueprint)
@@ -117,6 +161,8 @@ def write_rrd(tl: Timeline, path: Path) -> Path:
                 [(p, k) for k, _, _, p in tl.places if p is not None]
         rec.log("graph", rr.GraphEdges(edges=edges, graph_type="directed"), static=True)
         level = {k: lvl for k, _, lvl, _ in tl.places}
+        at_xy = tree_positions(tl.places)
+        positions = [at_xy[k] for k in keys]
         W, H = tl.image_size
         series: dict[str, tuple[list[int], list[float]]] = {}  # entity -> (steps, scores), sent as columns
         last_graph = None
@@ -125,11 +171,11 @@ def write_rrd(tl: Timeline, path: Path) -> Path:
             a = st.action
             at = {k for k in (st.room, st.container, st.shelf) if k}
             visited = set(st.visited)
-            colors = [(60, 60, 60)] + [(255, 255, 255) if k in at else _rgb255(st.place_scores.get(k)) for k in keys[1:]]
+            colors = [(60, 60, 60)] + [AGENT_RGB if k in at else _rgb255(st.place_scores.get(k)) for k in keys[1:]]
             radii = [12.0] + [10.0 if k in at else (7.0 if k in visited else 4.0) for k in keys[1:]]
             if (colors, radii) != last_graph:  # removals leave the graph as it was
                 rec.log("graph", rr.GraphNodes(node_ids=keys, labels=[labels[k] for k in keys], colors=colors,
-                                               radii=radii, show_labels=True))
+                                               radii=radii, show_labels=True, positions=positions))
                 last_graph = (colors, radii)
             score = "" if a.score is None else f" (score {a.score:.3f})"
             rec.log("actions", rr.TextLog(f"{st.index}: {a.kind} {a.node} [{a.label}]{score}"
