@@ -107,7 +107,11 @@ def test_mcap_bytes_are_reproducible(index, ci_profile, runs_dir, tmp_path):
 
 
 def test_rrd_files_verify_and_read_back(index, runs_dir):
+    import numpy as np
     import rerun.chunk as rc
+
+    from hms.episodes.rerun_log import AGENT_RGB
+    from hms.search.figures import score_colour
 
     from hms.episodes.replay import rerun_executable
 
@@ -130,6 +134,10 @@ def test_rrd_files_verify_and_read_back(index, runs_dir):
     assert nodes and all("GraphNodes:positions" in b.schema.names for b in nodes), [b.schema.names for b in nodes]
     ids, xy = nodes[0].column("GraphNodes:node_ids")[0].as_py(), nodes[0].column("GraphNodes:positions")[0].as_py()
     assert len(xy) == len(ids) > 10 and len({tuple(p) for p in xy}) == len(ids)
+    # the agent's place in its own colour (Rerun's colours: 0xRRGGBBAA), off the score scale
+    agent = int.from_bytes(bytes([*AGENT_RGB, 255]), "big")
+    assert any(agent in row for b in nodes for row in b.column("GraphNodes:colors").to_pylist())
+    assert AGENT_RGB not in {score_colour(s) for s in np.linspace(0, 1, 201)}
     panel = [b for b in (c.to_record_batch() for c in reader.stream(store=reader.blueprints()[0]))
              if "TimePanelBlueprint:play_state" in b.schema.names]
     assert [b.column("TimePanelBlueprint:play_state")[0].as_py() for b in panel] == [[1]]  # rerun's PlayState.Paused

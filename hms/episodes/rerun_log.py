@@ -1,7 +1,7 @@
 """A :class:`~hms.episodes.timeline.Timeline` as a Rerun recording (``.rrd``), with a blueprint:
 the scene graph (graph view, drawn as a tree, nodes coloured by score, visited ones larger, the
-agent's place in green), the shelf as the agent sees it with its detections (boxes coloured by object score),
-the scores over the episode (time series of rooms, containers and the visible objects) and
+agent's place in green), the shelf as the agent sees it with its detections (boxes coloured by
+object score), the scores over the episode (time series of rooms, containers and the visible objects) and
 the actions as a text log. Timeline ``action``: step ``k`` is the state after the k-th action.
 
 Rerun gives every chunk a time-based random id, so two writes of the same episode differ in
@@ -44,7 +44,7 @@ def tree_positions(places: list[tuple[str, str, int, str | None]], root: str = "
     which piles the labels of a house's 35-60 nodes on each other and never comes to rest; with
     them and the recording opened paused (:func:`write_rrd`), the web viewer's Chromium took 1.7
     CPU s in 20 s instead of 36.6, where either alone still took 36.6-36.8 (docs/BENCHMARKS.md,
-    "Replay")."""
+    "The replay's recording over HTTP")."""
     children: dict[str, list[str]] = {root: []}
     level = {root: -1}
     for key, _, lvl, parent in places:
