@@ -178,11 +178,13 @@ def main() -> None:
     by_pid = {p["pid"]: p for p in procs}
     groups: dict[str, float] = {}
     for p in procs:
-        groups[kind(p, by_pid)] = groups.get(kind(p, by_pid), 0.0) + p.get("cpu_s", 0.0)
+        k = kind(p, by_pid)
+        groups[k] = groups.get(k, 0.0) + p.get("cpu_s", 0.0)
     spent = {k: m1[k] - m0[k] for k in m0}
     total = sum(spent.values()) or 1.0
-    summary = next((line.strip("= ") for line in reversed(proc.stdout.splitlines()) if re.search(r"\d+ (passed|failed)", line)),
-                   proc.stdout.strip().splitlines()[-1:] or "")
+    lines = proc.stdout.strip().splitlines()
+    summary = next((line.strip("= ") for line in reversed(lines) if re.search(r"\d+ (passed|failed)", line)),
+                   lines[-1] if lines else "")
     result = {
         "tree": str(tree), "commit": commit, "workers": args.workers, "wall_s": round(wall, 1), "exit": proc.returncode,
         "summary": summary, "busy_cpu_s": round(spent["busy"], 1),

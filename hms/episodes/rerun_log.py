@@ -41,7 +41,7 @@ def tree_positions(places: list[tuple[str, str, int, str | None]], root: str = "
     without children takes the next row; a parent sits level with the middle of its children.
 
     Why fixed: with no positions, Rerun's graph view lays the graph out by a force simulation,
-    which piles the labels of a house's 35-60 nodes on each other and never comes to rest; with
+    which piles the labels of a house's ~36 nodes (ci, quick) on each other and never comes to rest; with
     them and the recording opened paused (:func:`write_rrd`), the web viewer's Chromium took 1.7
     CPU s in 20 s instead of 36.6, where either alone still took 36.6-36.8 (docs/BENCHMARKS.md,
     "The replay's recording over HTTP")."""
