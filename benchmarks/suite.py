@@ -11,7 +11,10 @@ pytest's summary and exit status, the machine's busy CPU seconds and its idle an
 and the benchmarks' references before and after (``benchmarks/references.py``). ``--per-test``
 adds each test's wall and CPU (its xdist worker's own, and that of the children it waited for;
 the fork servers' children are not among them: they count under their servers) and prints the
-longest; ``--out`` keeps every process's reading.
+longest, and the machine's busy CPU seconds during the test (``/proc/stat``): with ``--workers
+0`` (the tests one after another, in pytest's own process, no xdist) that is everything the
+test cost, its fork servers' children, subprocesses and browsers included. ``--out`` keeps
+every process's reading.
 
 The kinds (by command line; a process that lived less than one reading is missed, hence the
 sum under the machine's busy CPU): the xdist workers (the tests run in them, the session's ci
@@ -54,11 +57,13 @@ try:
         """One JSON line a test into ``$HMS_SUITE_TESTS/<worker>.jsonl``: set-up, call and tear-down."""
         folder = os.environ.get("HMS_SUITE_TESTS")
         t, own, kids = time.monotonic(), _own_cpu(resource.RUSAGE_SELF), _own_cpu(resource.RUSAGE_CHILDREN)
+        busy = machine_cpu()["busy"]
         yield
         if folder:
             row = {"test": item.nodeid, "wall_s": round(time.monotonic() - t, 2),
                    "cpu_s": round(_own_cpu(resource.RUSAGE_SELF) - own, 2),
-                   "children_cpu_s": round(_own_cpu(resource.RUSAGE_CHILDREN) - kids, 2)}
+                   "children_cpu_s": round(_own_cpu(resource.RUSAGE_CHILDREN) - kids, 2),
+                   "machine_busy_s": round(machine_cpu()["busy"] - busy, 2)}
             with open(Path(folder) / f"{os.environ.get('PYTEST_XDIST_WORKER', 'main')}.jsonl", "a") as f:
                 f.write(json.dumps(row) + "\n")
 except ImportError:  # the benchmark itself needs no pytest
@@ -145,7 +150,8 @@ def default_workers() -> int:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tree", type=Path, default=REPO, help="the checkout whose tests run (default: this one)")
-    ap.add_argument("--workers", type=int, default=default_workers())
+    ap.add_argument("--workers", type=int, default=default_workers(),
+                    help="xdist workers (default: make test's); 0: no xdist, for each test's whole CPU")
     ap.add_argument("--per-test", action="store_true", help="each test's wall and CPU, the longest printed")
     ap.add_argument("--out", type=Path, help="a JSON file for every process's reading (and every test's)")
     ap.add_argument("pytest_args", nargs="*", help="more pytest arguments, after --")
@@ -153,8 +159,8 @@ def main() -> None:
     tree = args.tree.resolve()
     if not (tree / "tests" / "conftest.py").is_file():
         ap.error(f"--tree {tree}: no tests/conftest.py there (give a checkout of this project)")
-    if args.workers < 1:
-        ap.error(f"--workers {args.workers}: give 1 or more")
+    if args.workers < 0:
+        ap.error(f"--workers {args.workers}: give 0 (no xdist: one test after another) or more")
     sys.path.insert(0, str(REPO / "benchmarks"))
     from references import reference_readings
 
@@ -162,8 +168,8 @@ def main() -> None:
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=tree, capture_output=True, text=True).stdout.strip()
     with tempfile.TemporaryDirectory(prefix="suite-bench-") as tmp:
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tree), str(REPO / "benchmarks")]))
-        cmd = [sys.executable, "-m", "pytest", "-q", "-n", str(args.workers), "--maxschedchunk", "2",
-               "-p", "no:cacheprovider", *args.pytest_args]
+        xdist = ["-n", str(args.workers), "--maxschedchunk", "2"] if args.workers else []
+        cmd = [sys.executable, "-m", "pytest", "-q", *xdist, "-p", "no:cacheprovider", *args.pytest_args]
         if args.per_test:
             env["HMS_SUITE_TESTS"] = tmp
             cmd += ["-p", "suite"]
@@ -193,7 +199,8 @@ def main() -> None:
         "processes": len(procs), "references_before": before, "references_after": after,
     }
     if args.per_test:
-        longest = sorted(tests, key=lambda t: -(t["cpu_s"] + t["children_cpu_s"]))[:15]
+        cost = (lambda t: t["machine_busy_s"]) if not args.workers else (lambda t: t["cpu_s"] + t["children_cpu_s"])
+        longest = sorted(tests, key=lambda t: -cost(t))[:15]
         result["longest_tests_by_cpu"] = longest
     if args.out:
         part = args.out.with_name(args.out.name + ".part")
