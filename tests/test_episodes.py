@@ -143,6 +143,73 @@ def test_rrd_files_verify_and_read_back(index, runs_dir):
     assert [b.column("TimePanelBlueprint:play_state")[0].as_py() for b in panel] == [[1]]  # rerun's PlayState.Paused
 
 
+def _state_at(path, step: int) -> dict:
+    """What a Rerun viewer shows at ``step`` of the recording ``path``: each (entity, component)'s
+    latest value at or before it, unless a Clear of the entity came after it (static: always)."""
+    import rerun.chunk as rc
+
+    latest, cleared = {}, {}
+    for c in rc.RrdReader(str(path)).stream():
+        b, entity = c.to_record_batch(), str(c.entity_path)
+        times = b.column("action").to_pylist() if "action" in b.schema.names else [-1] * b.num_rows
+        for name in b.schema.names:
+            if name in ("rerun.controls.RowId", "action"):
+                continue
+            for t, v in zip(times, b.column(name).to_pylist()):
+                if v is None or t > step:
+                    continue
+                if "Clear" in name:
+                    cleared[entity] = max(cleared.get(entity, -2), t)
+                elif (entity, name) not in latest or t >= latest[entity, name][0]:
+                    latest[entity, name] = (t, v)
+    return {k: v for k, (t, v) in latest.items() if t == -1 or t >= cleared.get(k[0], -2)}
+
+
+def test_each_step_of_a_recording_shows_that_steps_state(tmp_path):
+    """The recording is written entity by entity as columns (``write_rrd``): at every step the
+    viewer must still show that step's actions, shelf image, boxes (cleared where the step has
+    none), target box and node colours, as when each step was logged on its own."""
+    from hms.episodes.rerun_log import AGENT_RGB, write_rrd
+    from hms.episodes.timeline import Detection, Step, Timeline
+    from hms.search.env import Action
+
+    places = [("r0", "kitchen", 0, None), ("r0/c0", "cabinet", 1, "r0"), ("r0/c0/s0", "shelf", 2, "r0/c0")]
+    tl = Timeline("h", "o1", "a red box", "r0/c0/s0", "hms", "hms", places, (100, 50),
+                  target_extent={"r0/c0/s0": (0.5, 0.5, 0.2, 0.4)})
+    two = [Detection("o1", "box", (0.2, 0.4, 0.1, 0.2)), Detection("o2", "cup", (0.6, 0.5, 0.2, 0.2))]
+    tl.steps += [
+        Step(1, Action(1, "enter_room", "r0", "kitchen", 0.9), "r0", None, None, ["r0"], {"r0": 0.9, "r0/c0": 0.4}),
+        Step(2, Action(2, "look_shelf", "r0/c0/s0", "shelf", 0.7), "r0", "r0/c0", "r0/c0/s0", ["r0", "r0/c0"],
+             {"r0": 0.9, "r0/c0": 0.4}, detections=two, object_scores={"o1": 0.25}, image=b"jpeg-1"),
+        Step(3, Action(3, "remove_object", "o2", "cup", 0.5), "r0", "r0/c0", "r0/c0/s0", ["r0", "r0/c0"],
+             {"r0": 0.9, "r0/c0": 0.4}, detections=[], image=b"jpeg-2"),
+        Step(4, Action(4, "look_shelf", "r0/c0/s0", "shelf", None), "r0", "r0/c0", "r0/c0/s0", ["r0", "r0/c0"],
+             {"r0": 0.9, "r0/c0": 0.4}, detections=two[:1], object_scores={"o1": 0.5}, found=True),
+    ]
+    path = write_rrd(tl, tmp_path / "ep.rrd")
+    agent = int.from_bytes(bytes([*AGENT_RGB, 255]), "big")
+    s = [_state_at(path, k) for k in range(5)]
+    assert [x.get(("/actions", "TextLog:text")) for x in s] == [
+        None, ["1: enter_room r0 [kitchen] (score 0.900)"], ["2: look_shelf r0/c0/s0 [shelf] (score 0.700)"],
+        ["3: remove_object o2 [cup] (score 0.500)"], ["4: look_shelf r0/c0/s0 [shelf] -> target found"]]
+    assert [x.get(("/shelf/image", "EncodedImage:blob")) for x in s] == [None, None, [list(b"jpeg-1")],
+                                                                         [list(b"jpeg-2")], [list(b"jpeg-2")]]
+    boxes = [x.get(("/shelf/detections", "Boxes2D:centers")) for x in s]
+    assert boxes == [None, None, [[20.0, 20.0], [60.0, 25.0]], None, [[20.0, 20.0]]]
+    assert s[2]["/shelf/detections", "Boxes2D:half_sizes"] == [[5.0, 5.0], [10.0, 5.0]]
+    assert s[2]["/shelf/detections", "Boxes2D:labels"] == ["box 0.25", "cup"]
+    assert s[4]["/shelf/detections", "Boxes2D:labels"] == ["box 0.50"]
+    target = [x.get(("/shelf/target", "Boxes2D:centers")) for x in s]
+    assert target == [None, None, [[50.0, 25.0]], [[50.0, 25.0]], None]  # found at step 4: no target box
+    assert s[2]["/shelf/target", "Boxes2D:labels"] == ["target: a red box"]
+    ids = s[1]["/graph", "GraphNodes:node_ids"]
+    assert ids == ["house", "r0", "r0/c0", "r0/c0/s0"]
+    colours = [x.get(("/graph", "GraphNodes:colors")) for x in s]
+    assert colours[1][1] == agent and colours[1][2] != agent  # in the room, not yet at the cabinet
+    assert colours[2][1:] == [agent] * 3 and colours[4] == colours[2]
+    assert s[2]["/graph", "GraphNodes:radii"] == [12.0, 10.0, 10.0, 10.0]
+
+
 def test_the_scene_graph_is_drawn_as_a_tree():
     """Levels left to right, a row per leaf in the order given, each parent level with the middle
     of its children; a place named before its parent, or a room with nothing in it, still gets

@@ -124,6 +124,27 @@ def write_rrds_apart(items: list[tuple[Timeline, Path]]) -> None:
         raise RuntimeError(f"writing the Rerun recordings {items[0][1]} and {len(items) - 1} more: {message}")
 
 
+class _Rows:
+    """One entity's rows for ``send_columns``: the step of each and its values by component, a
+    list of instances per row (``flat``: all rows' instances in order; ``lengths``: how many a row)."""
+
+    def __init__(self) -> None:
+        self.steps: list[int] = []
+        self.values: dict[str, list] = {}
+
+    def add(self, step: int, **components) -> None:
+        self.steps.append(step)
+        for name, v in components.items():
+            self.values.setdefault(name, []).append(v)
+
+    def flat(self, name: str) -> list:
+        rows = self.values.get(name, [])
+        return [x for row in rows for x in row] if rows and isinstance(rows[0], list) else rows
+
+    def lengths(self, name: str) -> list[int]:
+        return [len(row) for row in self.values.get(name, [])]
+
+
 def write_rrd(tl: Timeline, path: Path) -> Path:
     """Write ``tl`` to ``path`` (a temporary name in the same folder, then a rename)."""
     import rerun as rr
@@ -164,22 +185,35 @@ def write_rrd(tl: Timeline, path: Path) -> Path:
         at_xy = tree_positions(tl.places)
         positions = [at_xy[k] for k in keys]
         W, H = tl.image_size
-        series: dict[str, tuple[list[int], list[float]]] = {}  # entity -> (steps, scores), sent as columns
+        colour: dict[float | None, tuple[int, int, int]] = {}  # a score's colour (scores repeat from step to step)
+
+        def rgb(score: float | None) -> tuple[int, int, int]:
+            c = colour.get(score)
+            if c is None:
+                c = colour[score] = _rgb255(score)
+            return c
+
+        # every entity's rows gathered over the steps, then sent as columns (one call each: a
+        # ``log`` a step and entity cost ~0.5 ms of Python, most of a recording's time)
+        graph = _Rows()  # the scene graph: a row where its colours or sizes change
+        actions = _Rows()
+        image = _Rows()
+        detections, no_detections = _Rows(), _Rows()
+        target, no_target = _Rows(), _Rows()
+        series: dict[str, tuple[list[int], list[float]]] = {}  # entity -> (steps, scores)
         last_graph = None
         for st in tl.steps:
-            rec.set_time("action", sequence=st.index)
             a = st.action
             at = {k for k in (st.room, st.container, st.shelf) if k}
             visited = set(st.visited)
-            colors = [(60, 60, 60)] + [AGENT_RGB if k in at else _rgb255(st.place_scores.get(k)) for k in keys[1:]]
+            colors = [(60, 60, 60)] + [AGENT_RGB if k in at else rgb(st.place_scores.get(k)) for k in keys[1:]]
             radii = [12.0] + [10.0 if k in at else (7.0 if k in visited else 4.0) for k in keys[1:]]
             if (colors, radii) != last_graph:  # removals leave the graph as it was
-                rec.log("graph", rr.GraphNodes(node_ids=keys, labels=[labels[k] for k in keys], colors=colors,
-                                               radii=radii, show_labels=True, positions=positions))
+                graph.add(st.index, colors=colors, radii=radii)
                 last_graph = (colors, radii)
             score = "" if a.score is None else f" (score {a.score:.3f})"
-            rec.log("actions", rr.TextLog(f"{st.index}: {a.kind} {a.node} [{a.label}]{score}"
-                                          + (" -> target found" if st.found else ""), level=rr.TextLogLevel.INFO))
+            actions.add(st.index, text=f"{st.index}: {a.kind} {a.node} [{a.label}]{score}"
+                        + (" -> target found" if st.found else ""))
             for k, s in st.place_scores.items():
                 if level[k] < 2:  # rooms and containers (shelves score alike until looked at)
                     e = f"scores/{'rooms' if level[k] == 0 else 'containers'}/{k.replace('/', '_')}"
@@ -189,24 +223,50 @@ def write_rrd(tl: Timeline, path: Path) -> Path:
                 series.setdefault(f"scores/objects/{oid}", ([], []))[0].append(st.index)
                 series[f"scores/objects/{oid}"][1].append(s)
             if st.image is not None:
-                rec.log("shelf/image", rr.EncodedImage(contents=st.image, media_type="image/jpeg"))
+                image.add(st.index, blob=st.image)
             if st.detections is not None:
-                boxes, cols, labs = [], [], []
-                for d in st.detections:
-                    s = (st.object_scores or {}).get(d.id)
-                    boxes.append([(d.bbox[0] - d.bbox[2] / 2) * W, (d.bbox[1] - d.bbox[3] / 2) * H, d.bbox[2] * W,
-                                  d.bbox[3] * H])
-                    cols.append(_rgb255(s))
-                    labs.append(d.label + ("" if s is None else f" {s:.2f}"))
-                rec.log("shelf/detections", rr.Boxes2D(array=boxes, array_format=rr.Box2DFormat.XYWH, colors=cols,
-                                                       labels=labs) if boxes else rr.Clear(recursive=False))
+                if st.detections:
+                    scores = [(st.object_scores or {}).get(d.id) for d in st.detections]
+                    detections.add(st.index, centers=[(d.bbox[0] * W, d.bbox[1] * H) for d in st.detections],
+                                   half_sizes=[(d.bbox[2] * W / 2, d.bbox[3] * H / 2) for d in st.detections],
+                                   colors=[rgb(s) for s in scores],
+                                   labels=[d.label + ("" if s is None else f" {s:.2f}")
+                                           for d, s in zip(st.detections, scores)])
+                else:
+                    no_detections.add(st.index)
                 ext = tl.target_extent.get(st.shelf or "")
                 if ext is not None and not st.found:
-                    rec.log("shelf/target", rr.Boxes2D(array=[[(ext[0] - ext[2] / 2) * W, (ext[1] - ext[3] / 2) * H,
-                                                               ext[2] * W, ext[3] * H]], array_format=rr.Box2DFormat.XYWH,
-                                                       colors=[(255, 0, 255)], labels=[f"target: {tl.description}"]))
+                    target.add(st.index, centers=[(ext[0] * W, ext[1] * H)],
+                               half_sizes=[(ext[2] * W / 2, ext[3] * H / 2)])
                 else:
-                    rec.log("shelf/target", rr.Clear(recursive=False))
+                    no_target.add(st.index)
+        n = len(keys)
+
+        def send(entity: str, rows: "_Rows", columns) -> None:
+            if rows.steps:
+                rec.send_columns(entity, indexes=[rr.TimeColumn("action", sequence=rows.steps)], columns=columns)
+
+        # the nodes' ids, labels and places on every row, as each full ``GraphNodes`` was logged
+        send("graph", graph, [*rr.GraphNodes.columns(node_ids=keys * len(graph.steps),
+                                                     labels=[labels[k] for k in keys] * len(graph.steps),
+                                                     colors=graph.flat("colors"), radii=graph.flat("radii"),
+                                                     positions=positions * len(graph.steps)).partition([n] * len(graph.steps)),
+                              *rr.GraphNodes.columns(show_labels=[True] * len(graph.steps))])
+        send("actions", actions, rr.TextLog.columns(text=actions.flat("text"),
+                                                     level=[rr.TextLogLevel.INFO] * len(actions.steps)))
+        send("shelf/image", image, rr.EncodedImage.columns(blob=image.flat("blob"),
+                                                           media_type=["image/jpeg"] * len(image.steps)))
+        send("shelf/detections", detections,
+             rr.Boxes2D.columns(centers=detections.flat("centers"), half_sizes=detections.flat("half_sizes"),
+                                colors=detections.flat("colors"), labels=detections.flat("labels"))
+             .partition(detections.lengths("centers")))
+        send("shelf/target", target,
+             [*rr.Boxes2D.columns(centers=target.flat("centers"), half_sizes=target.flat("half_sizes"))
+              .partition(target.lengths("centers")),
+              *rr.Boxes2D.columns(colors=[(255, 0, 255)] * len(target.steps),
+                                  labels=[f"target: {tl.description}"] * len(target.steps))])
+        for entity, rows in (("shelf/detections", no_detections), ("shelf/target", no_target)):
+            send(entity, rows, rr.Clear.columns(is_recursive=[False] * len(rows.steps)))
         for entity, (steps, values) in sorted(series.items()):
             rec.send_columns(entity, indexes=[rr.TimeColumn("action", sequence=steps)],
                              columns=rr.Scalars.columns(scalars=values))
