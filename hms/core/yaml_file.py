@@ -19,8 +19,15 @@ class _DuplicateKeyError(yaml.YAMLError):
     pass
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """yaml.SafeLoader that refuses a key given twice in one mapping (plain PyYAML keeps the last)."""
+#: libyaml's parser where PyYAML has it (its wheels do), else PyYAML's own: the same nodes, marks
+#: and errors, several times faster. A ``hms run`` reads ~230 YAML files (each stage's profile and
+#: the priors, containers and categories it names); with the pure-Python parser that was ~3 s of
+#: a ci reuse run's 22 CPU s (docs/BENCHMARKS.md, "Reading YAML")
+_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+class _UniqueKeyLoader(_SAFE_LOADER):
+    """A safe loader that refuses a key given twice in one mapping (plain PyYAML keeps the last)."""
 
     def construct_mapping(self, node, deep=False):
         if isinstance(node, yaml.MappingNode):
