@@ -46,10 +46,13 @@ def this_code() -> str:
     return rev + (" + uncommitted changes" if dirty else "")
 
 
-def comparison_arguments(doc: str, profile: str, rounds: int) -> argparse.Namespace:
-    """The command line such a benchmark takes: ``--ref`` (required), ``--profile``, ``--rounds``."""
+def comparison_arguments(doc: str, profile: str, rounds: int, flags: dict[str, str] | None = None) -> argparse.Namespace:
+    """The command line such a benchmark takes: ``--ref`` (required), ``--profile``, ``--rounds``,
+    and the benchmark's own on/off ``flags`` (name -> help)."""
     ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--ref", required=True, help="the earlier commit to compare with")
     ap.add_argument("--profile", default=profile)
     ap.add_argument("--rounds", type=int, default=rounds, help="runs per side, the sides alternating")
+    for name, text in (flags or {}).items():
+        ap.add_argument(name, action="store_true", help=text)
     return ap.parse_args()

@@ -1,12 +1,14 @@
 """What a whole ``hms run`` from nothing costs with this code against an earlier commit's, back to
 back.
 
-    python benchmarks/run_cost.py --ref d0286fe [--profile ci] [--rounds 2]
+    python benchmarks/run_cost.py --ref d0286fe [--profile ci] [--rounds 2] [--again]
 
 Each side runs ``hms run --profile P --no-progress`` with its own code (``PYTHONPATH``: a ``git
 worktree`` of ``--ref`` under ``runs/``, and this working tree as it is) in an empty temporary
 ``HMS_RUNS`` with its own Dagster instance. Rounds alternate old, new, old, new... so that the
-machine's drift affects both sides alike.
+machine's drift affects both sides alike. With ``--again``, each run from nothing is followed by
+the same command once more on its finished outputs (every shard and model reused: what a user's
+second ``hms run``, or a test's, costs), timed apart.
 
 Prints a Markdown table: per round and side the wall time and the CPU seconds the machine was busy
 meanwhile (``/proc/stat``: user, nice, system, irq and softirq of every process, so run it on an
@@ -35,10 +37,12 @@ def busy_cpu_seconds() -> float:
     return (user + nice + system + irq + softirq) / os.sysconf("SC_CLK_TCK")
 
 
-def run(tree: Path, profile: str, runs: Path) -> tuple[float, float]:
-    """(wall s, busy CPU s) of one whole ``hms run`` of ``profile`` with ``tree``'s code into ``runs``."""
-    runs.mkdir(parents=True)
-    (runs / "dagster_home").mkdir()
+def run(tree: Path, profile: str, runs: Path, fresh: bool = True) -> tuple[float, float]:
+    """(wall s, busy CPU s) of one whole ``hms run`` of ``profile`` with ``tree``'s code into ``runs``
+    (an empty folder when ``fresh``, else the finished run there)."""
+    if fresh:
+        runs.mkdir(parents=True)
+        (runs / "dagster_home").mkdir()
     env = dict(os.environ, PYTHONPATH=str(tree), HMS_RUNS=str(runs), HMS_DAGSTER_HOME=str(runs / "dagster_home"))
     env.pop("HMS_ROOT", None)
     cmd = [sys.executable, "-m", "pipeline.cli", "run", "--profile", profile, "--no-progress", "--log-level", "ERROR"]
@@ -50,19 +54,21 @@ def run(tree: Path, profile: str, runs: Path) -> tuple[float, float]:
     return wall, cpu
 
 
-def compare(sides: dict[str, Path], profile: str, rounds: int, work: Path) -> tuple[list, dict]:
-    """Rounds of one run per side, alternating: ([(round, side, wall s, busy CPU s)], {side: round
-    0's outputs as hms.contents reads them})."""
+def compare(sides: dict[str, Path], profile: str, rounds: int, work: Path, again: bool = False) -> tuple[list, dict]:
+    """Rounds of one run per side, alternating (and with ``again`` the same run once more on its
+    outputs): ([(round, side, what, wall s, busy CPU s)], {side: round 0's outputs as
+    hms.contents reads them})."""
     from hms.contents import run_contents
 
-    rows: list[tuple[int, str, float, float]] = []
+    rows: list[tuple[int, str, str, float, float]] = []
     outputs: dict[str, dict] = {}
     for r in range(rounds):
         for k, tree in sides.items():
             runs = work / k / f"round{r}"
-            wall, cpu = run(tree, profile, runs)
-            rows.append((r, k, wall, cpu))
-            print(f"round {r} {k}: {wall:.1f} s wall, {cpu:.1f} CPU s", file=sys.stderr)
+            for what in ("from nothing", "again")[: 2 if again else 1]:
+                wall, cpu = run(tree, profile, runs, fresh=what == "from nothing")
+                rows.append((r, k, what, wall, cpu))
+                print(f"round {r} {k} {what}: {wall:.1f} s wall, {cpu:.1f} CPU s", file=sys.stderr)
             if r == 0:
                 outputs[k] = run_contents(runs / profile)
             subprocess.run(["rm", "-rf", str(runs)])
@@ -73,7 +79,8 @@ def main() -> None:
     from commits import comparison_arguments, scratch_dir, this_code, worktree_of
     from references import reference_readings
 
-    args = comparison_arguments(__doc__, profile="ci", rounds=2)
+    args = comparison_arguments(__doc__, profile="ci", rounds=2,
+                                flags={"--again": "each run then once more on its finished outputs, timed apart"})
     if not Path("/proc/stat").exists():
         sys.exit("run_cost.py: needs Linux's /proc/stat to count the machine's busy CPU seconds")
 
@@ -83,21 +90,22 @@ def main() -> None:
     work = scratch_dir(".hms_run_cost_")
     try:
         with worktree_of(args.ref, work / "old") as old_tree:
-            rows, outputs = compare({"old": old_tree, "new": ROOT}, args.profile, args.rounds, work)
+            rows, outputs = compare({"old": old_tree, "new": ROOT}, args.profile, args.rounds, work, args.again)
         after = reference_readings()
-        print(f"\n`hms run --profile {args.profile}` from nothing, new = {this_code()}, "
-              f"old = {args.ref}; {args.rounds} round(s), {os.cpu_count()} cores\n")
-        print("| round | side | wall s | busy CPU s |\n| ---: | --- | ---: | ---: |")
-        for r, k, wall, cpu in rows:
-            print(f"| {r} | {k} | {wall:.1f} | {cpu:.1f} |")
+        print(f"\n`hms run --profile {args.profile}` from nothing{' (and again)' if args.again else ''}, "
+              f"new = {this_code()}, old = {args.ref}; {args.rounds} round(s), {os.cpu_count()} cores\n")
+        print("| round | side | run | wall s | busy CPU s |\n| ---: | --- | --- | ---: | ---: |")
+        for r, k, what, wall, cpu in rows:
+            print(f"| {r} | {k} | {what} | {wall:.1f} | {cpu:.1f} |")
 
-        def mean(side: str, i: int) -> float:
-            xs = [row[i] for row in rows if row[1] == side]
+        def mean(side: str, what: str, i: int) -> float:
+            xs = [row[i] for row in rows if row[1] == side and row[2] == what]
             return sum(xs) / len(xs)
 
-        for i, what in ((2, "wall"), (3, "busy CPU")):
-            o, n = mean("old", i), mean("new", i)
-            print(f"\nmean {what}: old {o:.1f} s, new {n:.1f} s, new / old {n / o:.2f}", end="")
+        for what in sorted({row[2] for row in rows}, reverse=True):
+            for i, measure in ((3, "wall"), (4, "busy CPU")):
+                o, n = mean("old", what, i), mean("new", what, i)
+                print(f"\nmean {measure}, {what}: old {o:.1f} s, new {n:.1f} s, new / old {n / o:.2f}", end="")
         diff = differences(outputs["old"], outputs["new"])
         print(f"\n\noutputs of round 0: {len(outputs['new'])} files, "
               + ("the same bytes" if not diff else f"{len(diff)} differ: {', '.join(diff[:10])}"))
