@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path[:0] = [str(ROOT), str(Path(__file__).resolve().parent)]  # this tree's hms, whatever the venv installed
 
 
 def writer_of(ref: str | None, work: Path):
@@ -65,31 +65,6 @@ def timelines(profile_name: str, runs: Path, work: Path) -> list:
     rerun_log.write_rrds_apart = lambda items: kept.extend(tl for tl, _ in items)
     evaluate._search_worker(evaluate.search_shards(load_profile(profile_name))[0])
     return kept
-
-
-def shown(path: Path) -> dict[int, dict]:
-    """Step -> {(entity, component): value} as a viewer shows the recording at that step."""
-    import rerun.chunk as rc
-
-    rows: list[tuple[int, str, str, object]] = []
-    for c in rc.RrdReader(str(path)).stream():
-        b, entity = c.to_record_batch(), str(c.entity_path)
-        times = b.column("action").to_pylist() if "action" in b.schema.names else [-1] * b.num_rows
-        for name in b.schema.names:
-            if name not in ("rerun.controls.RowId", "action"):
-                rows += [(t, entity, name, v) for t, v in zip(times, b.column(name).to_pylist()) if v is not None]
-    out = {}
-    for step in sorted({t for t, *_ in rows if t >= 0}):
-        latest, cleared = {}, {}
-        for t, entity, name, v in rows:
-            if t > step:
-                continue
-            if "Clear" in name:
-                cleared[entity] = max(cleared.get(entity, -2), t)
-            elif (entity, name) not in latest or t >= latest[entity, name][0]:
-                latest[entity, name] = (t, v)
-        out[step] = {k: v for k, (t, v) in latest.items() if t == -1 or t >= cleared.get(k[0], -2)}
-    return out
 
 
 def _same(a, b) -> bool:
@@ -136,6 +111,8 @@ def main() -> None:
             for k, tl in enumerate(items):
                 module.write_rrd(tl, work / f"{side}_{k}.rrd")
             ms[side] = 1000 * (time.perf_counter() - t0) / len(items)
+        from hms.episodes.rerun_log import shown_at_each_step as shown
+
         differ = [(k, d) for k in range(len(items))
                   if (d := first_difference(shown(work / f"old_{k}.rrd"), shown(work / f"new_{k}.rrd")))]
         after = reference_readings()

@@ -143,33 +143,11 @@ def test_rrd_files_verify_and_read_back(index, runs_dir):
     assert [b.column("TimePanelBlueprint:play_state")[0].as_py() for b in panel] == [[1]]  # rerun's PlayState.Paused
 
 
-def _state_at(path, step: int) -> dict:
-    """What a Rerun viewer shows at ``step`` of the recording ``path``: each (entity, component)'s
-    latest value at or before it, unless a Clear of the entity came after it (static: always)."""
-    import rerun.chunk as rc
-
-    latest, cleared = {}, {}
-    for c in rc.RrdReader(str(path)).stream():
-        b, entity = c.to_record_batch(), str(c.entity_path)
-        times = b.column("action").to_pylist() if "action" in b.schema.names else [-1] * b.num_rows
-        for name in b.schema.names:
-            if name in ("rerun.controls.RowId", "action"):
-                continue
-            for t, v in zip(times, b.column(name).to_pylist()):
-                if v is None or t > step:
-                    continue
-                if "Clear" in name:
-                    cleared[entity] = max(cleared.get(entity, -2), t)
-                elif (entity, name) not in latest or t >= latest[entity, name][0]:
-                    latest[entity, name] = (t, v)
-    return {k: v for k, (t, v) in latest.items() if t == -1 or t >= cleared.get(k[0], -2)}
-
-
 def test_each_step_of_a_recording_shows_that_steps_state(tmp_path):
     """The recording is written entity by entity as columns (``write_rrd``): at every step the
     viewer must still show that step's actions, shelf image, boxes (cleared where the step has
     none), target box and node colours, as when each step was logged on its own."""
-    from hms.episodes.rerun_log import AGENT_RGB, write_rrd
+    from hms.episodes.rerun_log import AGENT_RGB, shown_at_each_step, write_rrd
     from hms.episodes.timeline import Detection, Step, Timeline
     from hms.search.env import Action
 
@@ -188,7 +166,9 @@ def test_each_step_of_a_recording_shows_that_steps_state(tmp_path):
     ]
     path = write_rrd(tl, tmp_path / "ep.rrd")
     agent = int.from_bytes(bytes([*AGENT_RGB, 255]), "big")
-    s = [_state_at(path, k) for k in range(5)]
+    shown = shown_at_each_step(path)
+    assert sorted(shown) == [1, 2, 3, 4]  # the steps with rows (step 0: nothing logged yet)
+    s = [shown.get(k, {}) for k in range(5)]
     assert [x.get(("/actions", "TextLog:text")) for x in s] == [
         None, ["1: enter_room r0 [kitchen] (score 0.900)"], ["2: look_shelf r0/c0/s0 [shelf] (score 0.700)"],
         ["3: remove_object o2 [cup] (score 0.500)"], ["4: look_shelf r0/c0/s0 [shelf] -> target found"]]

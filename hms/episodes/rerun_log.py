@@ -273,3 +273,33 @@ def write_rrd(tl: Timeline, path: Path) -> Path:
         rec.flush()
         rec.disconnect()
     return path
+
+
+def shown_at_each_step(path: Path) -> dict[int, dict[tuple[str, str], object]]:
+    """What Rerun's viewer shows at each step of the recording ``path`` that has rows: every
+    (entity, component)'s latest value at or before the step, unless a Clear of the entity came
+    after it; static values at every step. Read with Rerun's own chunk reader. (How the tests and
+    ``benchmarks/recordings.py`` check that a recording written entity by entity shows each step
+    as one logged step by step did.)"""
+    import rerun.chunk as rc
+
+    rows: list[tuple[int, str, str, object]] = []
+    for c in rc.RrdReader(str(path)).stream():
+        b, entity = c.to_record_batch(), str(c.entity_path)
+        times = b.column("action").to_pylist() if "action" in b.schema.names else [-1] * b.num_rows
+        for name in b.schema.names:
+            if name not in ("rerun.controls.RowId", "action"):
+                rows += [(t, entity, name, v) for t, v in zip(times, b.column(name).to_pylist()) if v is not None]
+    out = {}
+    for step in sorted({t for t, *_ in rows if t >= 0}):
+        latest: dict[tuple[str, str], tuple[int, object]] = {}
+        cleared: dict[str, int] = {}
+        for t, entity, name, v in rows:
+            if t > step:
+                continue
+            if "Clear" in name:
+                cleared[entity] = max(cleared.get(entity, -2), t)
+            elif (entity, name) not in latest or t >= latest[entity, name][0]:
+                latest[entity, name] = (t, v)
+        out[step] = {k: v for k, (t, v) in latest.items() if t == -1 or t >= cleared.get(k[0], -2)}
+    return out
