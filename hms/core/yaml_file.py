@@ -19,10 +19,11 @@ class _DuplicateKeyError(yaml.YAMLError):
     pass
 
 
-#: libyaml's parser where PyYAML has it (its wheels do), else PyYAML's own: the same nodes, marks
-#: and errors, several times faster. A ``hms run`` reads ~230 YAML files (each stage's profile and
-#: the priors, containers and categories it names); with the pure-Python parser that was ~3 s of
-#: a ci reuse run's 22 CPU s (docs/BENCHMARKS.md, "Reading YAML")
+#: libyaml's parser where PyYAML has it (its wheels do), else PyYAML's own: the same nodes and
+#: marks (a syntax error names the same line and column; some problem texts are shorter). A ci
+#: ``hms run`` calls :func:`load_yaml` ~230 times (each stage's profile and the priors, containers
+#: and categories it names): ``load_profile("ci")`` took 88-107 ms with the pure-Python parser and
+#: 12-13 ms with libyaml's (docs/BENCHMARKS.md, "Reading YAML")
 _SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 

@@ -3,6 +3,9 @@ the scene graph (graph view, drawn as a tree, nodes coloured by score, visited o
 agent's place in green), the shelf as the agent sees it with its detections (boxes coloured by
 object score), the scores over the episode (time series of rooms, containers and the visible objects) and
 the actions as a text log. Timeline ``action``: step ``k`` is the state after the k-th action.
+Each entity's rows are gathered over the steps and sent in one ``send_columns`` call (a ``log`` a
+step and entity took 2.4x as long: docs/BENCHMARKS.md, "Writing the recordings");
+:func:`shown_at_each_step` reads back what the viewer shows at each step.
 
 Rerun gives every chunk a time-based random id, so two writes of the same episode differ in
 those ids (and only there): the MCAP file is the byte-reproducible record.
