@@ -43,19 +43,27 @@ def writer_of(ref: str | None, work: Path):
     if p.returncode != 0:
         print(f"--ref {ref}: {(p.stderr.strip().splitlines() or ['git show failed'])[-1]}", file=sys.stderr)
         raise SystemExit(2)
-    path = work / f"rerun_log_{ref}.py"
+    path = work / f"rerun_log_{''.join(c if c.isalnum() else '_' for c in ref)}.py"
     path.write_text(p.stdout)
-    spec = importlib.util.spec_from_file_location(f"rerun_log_{ref}", path)
+    spec = importlib.util.spec_from_file_location(path.stem, path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def _link_or_copy(src: str, dst: str) -> None:
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
 
 
 def timelines(profile_name: str, runs: Path, work: Path) -> list:
     """The timelines of the first test shard's episodes, searched again in a linked copy of the run."""
     copy = work / "runs"
     copy.mkdir()
-    subprocess.run(["cp", "-al", str(runs / profile_name), str(copy / profile_name)], check=True)
+    # hard links where the run and runs/ share a file system, else copies: the run is never written
+    shutil.copytree(runs / profile_name, copy / profile_name, copy_function=_link_or_copy)
     os.environ["HMS_RUNS"] = str(copy)
     import hms.episodes.rerun_log as rerun_log
     import hms.search.evaluate as evaluate
@@ -71,9 +79,10 @@ def _same(a, b) -> bool:
     if a == b:
         return True
     try:  # box corners and sizes computed in another order: the same pixels
-        return bool(np.allclose(np.asarray(a, dtype=float), np.asarray(b, dtype=float), atol=1e-3))
+        x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     except (TypeError, ValueError):
         return False
+    return x.shape == y.shape and bool(np.allclose(x, y, atol=1e-3))  # no broadcasting: as many instances
 
 
 def first_difference(a: dict[int, dict], b: dict[int, dict]) -> tuple | None:
@@ -94,6 +103,8 @@ def main() -> None:
     ap.add_argument("--profile", default="ci")
     ap.add_argument("--episodes", type=int, default=108, help="at most this many of the shard's recordings")
     args = ap.parse_args()
+    if args.episodes < 1:
+        ap.error(f"--episodes {args.episodes}: give 1 or more")
     runs = Path(os.environ.get("HMS_RUNS", ROOT / "runs"))
     if not (runs / args.profile / "search" / "episodes.parquet").exists():
         print(f"{runs / args.profile}: no finished run of {args.profile} there (run `hms run --profile "
@@ -103,6 +114,10 @@ def main() -> None:
     work = scratch_dir(".hms_recordings_")
     try:
         items = timelines(args.profile, runs, work)[: args.episodes]
+        if not items:
+            print(f"{runs / args.profile}: its first test shard logs no episode (search.log_pairs); "
+                  f"nothing to write", file=sys.stderr)
+            raise SystemExit(2)
         sides = {"old": writer_of(args.ref, work), "new": writer_of(None, work)}
         ms: dict[str, float] = {}
         for side, module in sides.items():

@@ -56,8 +56,8 @@ def run(tree: Path, profile: str, runs: Path, fresh: bool = True) -> tuple[float
 
 def compare(sides: dict[str, Path], profile: str, rounds: int, work: Path, again: bool = False) -> tuple[list, dict]:
     """Rounds of one run per side, alternating (and with ``again`` the same run once more on its
-    outputs): ([(round, side, what, wall s, busy CPU s)], {side: round 0's outputs as
-    hms.contents reads them})."""
+    outputs): ([(round, side, what, wall s, busy CPU s)], {side: the outputs of round 0's run from
+    nothing as hms.contents reads them})."""
     from hms.contents import run_contents
 
     rows: list[tuple[int, str, str, float, float]] = []
@@ -69,8 +69,8 @@ def compare(sides: dict[str, Path], profile: str, rounds: int, work: Path, again
                 wall, cpu = run(tree, profile, runs, fresh=what == "from nothing")
                 rows.append((r, k, what, wall, cpu))
                 print(f"round {r} {k} {what}: {wall:.1f} s wall, {cpu:.1f} CPU s", file=sys.stderr)
-            if r == 0:
-                outputs[k] = run_contents(runs / profile)
+                if r == 0 and what == "from nothing":  # the outputs compared: those of the run from nothing
+                    outputs[k] = run_contents(runs / profile)
             subprocess.run(["rm", "-rf", str(runs)])
     return rows, outputs
 

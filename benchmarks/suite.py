@@ -12,9 +12,10 @@ and the benchmarks' references before and after (``benchmarks/references.py``). 
 adds each test's wall and CPU (its xdist worker's own, and that of the children it waited for;
 the fork servers' children are not among them: they count under their servers) and prints the
 longest, and the machine's busy CPU seconds during the test (``/proc/stat``): with ``--workers
-0`` (the tests one after another, in pytest's own process, no xdist) that is everything the
-test cost, its fork servers' children, subprocesses and browsers included. ``--out`` keeps
-every process's reading.
+0`` (the tests one after another, in pytest's own process, no xdist: the kind "pytest" below
+holds them) that is what the test cost, its fork servers' children, subprocesses and browsers
+included, with this benchmark's own reading of ``/proc`` and anything else the machine ran
+meanwhile (so run it on a quiet machine). ``--out`` keeps every process's reading.
 
 The kinds (by command line; a process that lived less than one reading is missed, hence the
 sum under the machine's busy CPU): the xdist workers (the tests run in them, the session's ci

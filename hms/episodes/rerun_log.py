@@ -141,8 +141,8 @@ class _Rows:
             self.values.setdefault(name, []).append(v)
 
     def flat(self, name: str) -> list:
-        rows = self.values.get(name, [])
-        return [x for row in rows for x in row] if rows and isinstance(rows[0], list) else rows
+        """Every row's instances in order: a list row gives its items, any other value is one."""
+        return [x for row in self.values.get(name, []) for x in (row if isinstance(row, list) else [row])]
 
     def lengths(self, name: str) -> list[int]:
         return [len(row) for row in self.values.get(name, [])]
@@ -281,9 +281,11 @@ def write_rrd(tl: Timeline, path: Path) -> Path:
 def shown_at_each_step(path: Path) -> dict[int, dict[tuple[str, str], object]]:
     """What Rerun's viewer shows at each step of the recording ``path`` that has rows: every
     (entity, component)'s latest value at or before the step, unless a Clear of the entity came
-    after it; static values at every step. Read with Rerun's own chunk reader. (How the tests and
-    ``benchmarks/recordings.py`` check that a recording written entity by entity shows each step
-    as one logged step by step did.)"""
+    at a later step; a static value at every step, over any temporal one of the same component
+    (as Rerun). Read with Rerun's own chunk reader. One simplification: a value and a Clear of
+    its entity at the same step count as the value shown (Rerun orders them by row; ``write_rrd``
+    never sends both at one step). (How the tests and ``benchmarks/recordings.py`` check that a
+    recording written entity by entity shows each step as one logged step by step did.)"""
     import rerun.chunk as rc
 
     rows: list[tuple[int, str, str, object]] = []
@@ -302,7 +304,8 @@ def shown_at_each_step(path: Path) -> dict[int, dict[tuple[str, str], object]]:
                 continue
             if "Clear" in name:
                 cleared[entity] = max(cleared.get(entity, -2), t)
-            elif (entity, name) not in latest or t >= latest[entity, name][0]:
-                latest[entity, name] = (t, v)
+            elif latest.get((entity, name), (None,))[0] != -1 and (
+                    (entity, name) not in latest or t == -1 or t >= latest[entity, name][0]):
+                latest[entity, name] = (t, v)  # a static value (t -1) stays
         out[step] = {k: v for k, (t, v) in latest.items() if t == -1 or t >= cleared.get(k[0], -2)}
     return out
