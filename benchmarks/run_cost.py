@@ -30,13 +30,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
-def busy_cpu_seconds() -> float:
-    """Seconds of CPU the whole machine has been busy since boot (Linux ``/proc/stat``)."""
-    fields = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
-    user, nice, system, _idle, _iowait, irq, softirq = (int(v) for v in fields[:7])
-    return (user + nice + system + irq + softirq) / os.sysconf("SC_CLK_TCK")
-
-
 def run(tree: Path, profile: str, runs: Path, fresh: bool = True) -> tuple[float, float]:
     """(wall s, busy CPU s) of one whole ``hms run`` of ``profile`` with ``tree``'s code into ``runs``
     (an empty folder when ``fresh``, else the finished run there)."""
@@ -46,9 +39,11 @@ def run(tree: Path, profile: str, runs: Path, fresh: bool = True) -> tuple[float
     env = dict(os.environ, PYTHONPATH=str(tree), HMS_RUNS=str(runs), HMS_DAGSTER_HOME=str(runs / "dagster_home"))
     env.pop("HMS_ROOT", None)
     cmd = [sys.executable, "-m", "pipeline.cli", "run", "--profile", profile, "--no-progress", "--log-level", "ERROR"]
-    cpu0, t0 = busy_cpu_seconds(), time.perf_counter()
+    from suite import machine_cpu  # the machine's busy CPU seconds (/proc/stat), as the suite's benchmark reads them
+
+    cpu0, t0 = machine_cpu()["busy"], time.perf_counter()
     p = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
-    wall, cpu = time.perf_counter() - t0, busy_cpu_seconds() - cpu0
+    wall, cpu = time.perf_counter() - t0, machine_cpu()["busy"] - cpu0
     if p.returncode != 0:
         sys.exit(f"hms run failed in {tree}:\n{p.stderr[-3000:]}")
     return wall, cpu

@@ -20,6 +20,7 @@ has not imported Rerun: elsewhere they are written in the process, and it keeps 
 
 from __future__ import annotations
 
+import functools
 import os
 import sys
 from pathlib import Path
@@ -188,13 +189,7 @@ def write_rrd(tl: Timeline, path: Path) -> Path:
         at_xy = tree_positions(tl.places)
         positions = [at_xy[k] for k in keys]
         W, H = tl.image_size
-        colour: dict[float | None, tuple[int, int, int]] = {}  # a score's colour (scores repeat from step to step)
-
-        def rgb(score: float | None) -> tuple[int, int, int]:
-            c = colour.get(score)
-            if c is None:
-                c = colour[score] = _rgb255(score)
-            return c
+        rgb = functools.cache(_rgb255)  # a score's colour, once per recording (scores repeat from step to step)
 
         # every entity's rows gathered over the steps, then sent as columns (one call each: a
         # ``log`` a step and entity cost ~0.5 ms of Python, most of a recording's time)
@@ -304,8 +299,9 @@ def shown_at_each_step(path: Path) -> dict[int, dict[tuple[str, str], object]]:
                 continue
             if "Clear" in name:
                 cleared[entity] = max(cleared.get(entity, -2), t)
-            elif latest.get((entity, name), (None,))[0] != -1 and (
-                    (entity, name) not in latest or t == -1 or t >= latest[entity, name][0]):
-                latest[entity, name] = (t, v)  # a static value (t -1) stays
+            else:
+                before = latest.get((entity, name))
+                if before is None or (before[0] != -1 and (t == -1 or t >= before[0])):  # a static value (t -1) stays
+                    latest[entity, name] = (t, v)
         out[step] = {k: v for k, (t, v) in latest.items() if t == -1 or t >= cleared.get(k[0], -2)}
     return out
